@@ -1,0 +1,142 @@
+# The task library (DESIGN section 9): primitives under `tasks:` and compositions under
+# `sequences:`.  Loaded by dynmanip_core.config.load_tasks, which checks every name against
+# config/arm.yaml (surfaces) and config/objects.yaml (objects, edges, vertices).
+# README.md "Config files" documents every key.
+tasks:
+  # A dynamic-grasp carry: the block lies flush on `top` (its edge 0, the 7.6 cm bottom face,
+  # starting 0.80 m along the surface) while the arm turns from rest at 0 rad to rest at
+  # 0.3 rad.  Holding it at rest there needs mu >= tan(0.3) = 0.31.
+  carry:
+    description: carry the block on the top face from 0 rad to 0.3 rad, at rest at both ends
+    object: block
+    phases: g
+    knots: 7
+    samples: 20
+    objective: min_mu
+    mu_max: 3.0
+    initial:
+      theta: 0.0
+      dtheta: 0.0
+      contact: {surface: top, s: 0.80, edge: 0}
+    limits:
+      theta_end: [0.3, 0.3]
+      durations:
+        g1: [0.5, 2.0]
+    end_at_rest: true
+
+  # ---- The paper's four tasks (Lynch and Mason 1996, section 6) -------------------------
+  # Snatch (rg): "transfer an object initially at rest on a table to rest on the
+  # manipulator"; 9 knots; "the goal is any statically stable configuration after the roll";
+  # "the initial guess is for the arm to remain motionless".
+  # assumption (geometry; the paper shows it only in its Figure 5): the block stands on a
+  # thin shelf (3 cm board, top at y = 0.3436 m, from x = 0.25 to 0.45 m) overhanging its
+  # right edge by 1.5 cm.  The palm, nearly upright (73 deg), touches the block's bottom-right
+  # corner (vertex 1) 4.5 cm from the palm's lower end, leaning 0.3 rad away from the block's
+  # right face: psi0 = -pi/2 + 0.3, theta0 = pi/4 - 0.3 puts the block flat (phi = 0).  The
+  # arm's top face passes under the board's edge.  The block rolls on vertex 1 until its right
+  # face (edge 1) lands on the palm, then the arm brings it to rest.
+  snatch:
+    description: snatch the block off a shelf onto the palm (rg)
+    object: block
+    phases: rg
+    knots: 9
+    samples: 30
+    objective: min_mu
+    mu_max: 3.0
+    initial:
+      theta: 0.4853981633974483
+      dtheta: 0.0
+      contact: {surface: palm, vertex: 1, s: 0.045, psi: -1.2707963267948965}
+    roll: {to_edge: 1}
+    limits:
+      theta: [-1.5, 2.5]
+      durations:
+        roll: [0.02, 0.6]
+        g2: [0.1, 1.5]
+    end_at_rest: true
+    obstacles:
+      - {name: shelf, start: [0.25, 0.34357976], end: [0.45, 0.34357976], thickness: 0.03}
+
+  # Throw (gf): "the arm reorients [the block] on the palm by throwing and catching it"; 7
+  # knots; "the goal is a catching configuration where the block is overrotated to
+  # counteract its angular velocity".
+  # assumption: the block starts on its long face (edge 0) 1 cm up the palm, the arm at rest
+  # at -0.7 rad (palm 0.085 rad from level); it is caught at the same arm angle, turned a
+  # quarter turn (+pi/2) onto its short face (edge 3), landing first on vertex 0 at s =
+  # 0.075 m over-rotated by 0.15 rad against its counter-clockwise spin (psi = pi/2 - 0.15).
+  throw:
+    description: throw the block off the palm and catch it a quarter turn over (gf)
+    object: block
+    phases: gf
+    knots: 7
+    samples: 30
+    objective: min_mu
+    mu_max: 3.0
+    initial:
+      theta: -0.7
+      dtheta: 0.0
+      contact: {surface: palm, s: 0.01, edge: 0}
+    goal:
+      catch: {theta: -0.7, surface: palm, vertex: 0, s: 0.075, psi: 1.4207963267948966}
+    limits:
+      durations:
+        g1: [0.1, 1.5]
+        flight: [0.1, 1.0]
+
+  # Roll (grg): the 27 cm square frame rolls from one stable edge to the next on the arm;
+  # 9 knots; "the contact friction mu is set to 1.5 and the objective is to minimize the
+  # (squared) impact velocity at the end of the roll"; "we also limit the end angle of the
+  # arm" (otherwise the optimum ends at -45 degrees with zero impact velocity).
+  # assumption: the frame starts flat on the top face (edge 0 from s = 0.55 m) with the arm
+  # at rest at 0 rad, rolls clockwise on its front vertex (vertex 1) onto edge 1, and the arm
+  # must end within +-0.4 rad of level.
+  roll:
+    description: roll the square frame onto its next edge, minimum impact velocity (grg)
+    object: frame
+    phases: grg
+    knots: 9
+    samples: 30
+    objective: impact_velocity
+    mu: 1.5
+    initial:
+      theta: 0.0
+      dtheta: 0.0
+      contact: {surface: top, s: 0.55, edge: 0}
+    roll: {to_edge: 1}
+    limits:
+      theta_end: [-0.4, 0.4]
+      durations:
+        g1: [0.1, 1.5]
+        roll: [0.05, 1.0]
+        g2: [0.1, 1.5]
+    end_at_rest: true
+
+  # Rolling throw (grf): the 7.6 cm cube "rotates half a revolution clockwise before landing
+  # on the arm in the same position"; 9 knots; the paper's plan needs mu = 1.011 and notes
+  # mu > 1 is needed to apply a clockwise torque through the rolling vertex.
+  # assumption: the cube starts flat on the top face (edge 0 from s = 0.80 m), arm at rest at
+  # 0 rad; it rolls clockwise on its front vertex (vertex 1), is released, and lands with the
+  # arm back at 0 rad, turned -pi: its old top face (edge 2) down with vertex 2 where vertex 0
+  # was, over-rotated by 0.15 rad against its clockwise spin (psi = -pi + 0.15).
+  rolling_throw:
+    description: roll the cube, release it, half a turn clockwise, land in place (grf)
+    object: cube
+    phases: grf
+    knots: 9
+    samples: 30
+    objective: min_mu
+    mu_max: 3.0
+    initial:
+      theta: 0.0
+      dtheta: 0.0
+      contact: {surface: top, s: 0.80, edge: 0}
+    roll: {to_edge: 1}
+    goal:
+      catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -2.9915926535897933}
+    limits:
+      durations:
+        g1: [0.1, 1.5]
+        roll: [0.02, 0.6]
+        flight: [0.1, 1.0]
+
+sequences: {}

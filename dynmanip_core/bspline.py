@@ -1,0 +1,120 @@
+"""Uniform cubic B-spline joint trajectories (paper section 5.1.1).
+
+A trajectory theta(t) on [0, T] is defined by K knot points c_0 .. c_{K-1} (the paper's
+"knots": control points evenly spaced in time) and has M = K - 3 cubic segments.  With
+u = M t / T, segment j = floor(u) and local time tau = u - j,
+
+    theta(t) = B0(tau) c_j + B1(tau) c_{j+1} + B2(tau) c_{j+2} + B3(tau) c_{j+3}
+
+    B0 = (1 - tau)^3 / 6          B1 = (3 tau^3 - 6 tau^2 + 4) / 6
+    B2 = (-3 tau^3 + 3 tau^2 + 3 tau + 1) / 6                  B3 = tau^3 / 6
+
+so theta is C2 and piecewise cubic, its velocity C1 and its acceleration C0 and piecewise
+linear.  Every derivative is linear in the knots: d^k theta / dt^k = basis(k) @ c, with
+basis(k) = S^(k)(u) (M / T)^k.  At fixed t the duration enters through u, which gives
+
+    d theta^(k) / dT = -(t / T) theta^(k+1) - k theta^(k) / T.
+
+>>> import numpy as np
+>>> spline = UniformCubicBSpline(7)
+>>> float(spline.evaluate(np.full(7, 0.3), 1.0, np.array([0.5]))[0, 0])
+0.3
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# Rows: power of tau (1, tau, tau^2, tau^3); columns: the four basis functions B0..B3.
+_POWER_COEFFS = np.array([
+    [1.0, 4.0, 1.0, 0.0],
+    [-3.0, 0.0, 3.0, 0.0],
+    [3.0, -6.0, 3.0, 0.0],
+    [-1.0, 3.0, -3.0, 1.0],
+]) / 6.0
+
+
+class UniformCubicBSpline:
+    """A uniform cubic B-spline with ``n_knots`` knot points on [0, T].
+
+    Args:
+        n_knots: K >= 4 knot points (K - 3 segments).
+    """
+
+    def __init__(self, n_knots: int):
+        if int(n_knots) != n_knots or n_knots < 4:
+            raise ValueError(f"n_knots must be an integer >= 4 (a cubic B-spline needs four "
+                             f"knot points per segment), got {n_knots!r}")
+        self.n_knots = int(n_knots)
+        self.n_segments = self.n_knots - 3
+
+    def basis(self, t, T: float, order: int = 0) -> np.ndarray:
+        """Matrix B (len(t), K) with d^order theta/dt^order (t) = B @ knots.
+
+        Args:
+            t: sample times, s, shape (n,), inside [0, T] (clipped to it).
+            T: duration, s, > 0.
+            order: derivative order 0..3.
+        """
+        return self.bases(t, T, (order,))[0]
+
+    def bases(self, t, T: float, orders=(0, 1, 2)) -> list:
+        """Basis matrices for several derivative orders at once (shared segment lookup)."""
+        if not T > 0:
+            raise ValueError(f"duration T must be > 0, got {T!r}")
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        M = self.n_segments
+        u = np.clip(t * (M / T), 0.0, M)
+        j = np.minimum(np.floor(u).astype(int), M - 1)
+        tau = u - j
+        out = []
+        rows = np.arange(len(t))[:, None]
+        cols = j[:, None] + np.arange(4)[None, :]
+        for k in orders:
+            # d^k/dtau^k of the power basis (1, tau, tau^2, tau^3)
+            powers = np.zeros((len(t), 4))
+            for p in range(k, 4):
+                coef = np.prod(np.arange(p - k + 1, p + 1)) if k > 0 else 1.0
+                powers[:, p] = coef * tau ** (p - k)
+            local = powers @ _POWER_COEFFS * (M / T) ** k
+            B = np.zeros((len(t), self.n_knots))
+            B[rows, cols] = local
+            out.append(B)
+        return out
+
+    def evaluate(self, knots, T: float, t, orders=(0, 1, 2)) -> np.ndarray:
+        """theta and its time derivatives at t: array (len(orders), len(t))."""
+        knots = np.asarray(knots, dtype=float)
+        if knots.shape != (self.n_knots,):
+            raise ValueError(f"knots must have shape ({self.n_knots},), got {knots.shape}")
+        return np.stack([B @ knots for B in self.bases(t, T, orders)])
+
+    def duration_derivative(self, values: np.ndarray, t, T: float) -> np.ndarray:
+        """d theta^(k) / dT at fixed t, from the stacked values of orders 0..K+1.
+
+        Args:
+            values: (k_max + 2, n) derivatives of orders 0 .. k_max + 1 at t.
+        Returns:
+            (k_max + 1, n): row k is -(t/T) theta^(k+1) - k theta^(k) / T.
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        k = np.arange(values.shape[0] - 1)[:, None]
+        return -(t / T) * values[1:] - k * values[:-1] / T
+
+    def initial_knots(self, theta0: float, dtheta0: float, T: float,
+                      shape=None) -> np.ndarray:
+        """Knots of a motion that starts exactly at (theta0, dtheta0).
+
+        A straight line theta0 + dtheta0 t, plus ``shape`` (K,) on the knots after the
+        first three (those three alone set theta(0) = (c0 + 4 c1 + c2)/6 and
+        dtheta(0) = (c2 - c0)/(2h), h = T / M, and stay on the line).
+        """
+        if not T > 0:
+            raise ValueError(f"duration T must be > 0, got {T!r}")
+        h = T / self.n_segments
+        c = theta0 + dtheta0 * h * (np.arange(self.n_knots) - 1.0)
+        if shape is not None:
+            shape = np.asarray(shape, dtype=float)
+            if shape.shape != (self.n_knots,):
+                raise ValueError(f"shape must have shape ({self.n_knots},), got {shape.shape}")
+            c[3:] += shape[3:]
+        return c

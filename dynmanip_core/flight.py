@@ -1,0 +1,161 @@
+"""Free flight of the object, release states, landing times and the arm's catching move.
+
+After release the CM follows a parabola and the angle grows linearly:
+
+    x(t) = x0 + v0 t + g t^2 / 2,   v(t) = v0 + g t,   phi(t) = phi0 + omega0 t.
+
+A released object's state comes from its contact mode at release: in grasp it moves with
+the link (v = dtheta perp(x), omega = dtheta); in roll the pin does not slide, so
+v_cm = v_pin - omega perp(r) with omega = dtheta + dpsi.
+
+The catching move is the arm's time-optimal bang-bang motion under an acceleration bound
+A from (theta0, dtheta0) to rest at theta_c (the paper: "maximally decelerated at the
+release point ... a bang-bang trajectory to reach the catching configuration").
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .model import GRAVITY, RigidObject, perp, rot
+
+G_VEC = np.array([0.0, -GRAVITY])
+
+
+def flight_state(x0, v0, phi0, omega0, t):
+    """Object state after flight time(s) t: (x (..., 2), v (..., 2), phi (...), omega (...))."""
+    t = np.asarray(t, dtype=float)[..., None]
+    x = np.asarray(x0) + np.asarray(v0) * t + 0.5 * G_VEC * t ** 2
+    v = np.asarray(v0) + G_VEC * t
+    tt = t[..., 0]
+    return x, v, phi0 + omega0 * tt, omega0 + 0.0 * tt
+
+
+def grasp_release_state(theta, dtheta, c_L, phi_L):
+    """World state (x, v, phi, omega) of an object fixed to the link at c_L, phi_L."""
+    R = rot(theta)
+    x = R @ np.asarray(c_L)
+    return x, dtheta * perp(x), theta + phi_L, dtheta
+
+
+def roll_release_state(theta, dtheta, P_L, r_L, psi_total_L, dpsi):
+    """World state of a rolling object: pin at P_L, CM-to-contact r_L (link axes),
+    object angle in L ``psi_total_L`` (= beta + psi), relative rate dpsi."""
+    R = rot(theta)
+    P = R @ np.asarray(P_L)
+    r = R @ np.asarray(r_L)
+    omega = dtheta + dpsi
+    x = P - r
+    v = dtheta * perp(P) - omega * perp(r)
+    return x, v, theta + psi_total_L, omega
+
+
+def ballistic_landing_time(x0, v0, point, normal):
+    """First t > 0 at which a point thrown from x0 with v0 reaches the line through
+    ``point`` with unit ``normal`` (coming from the normal side), or None.
+
+    Solves n.(x0 - p) + (n.v0) t + (n.g) t^2 / 2 = 0.
+    """
+    n = np.asarray(normal, dtype=float)
+    c = float(n @ (np.asarray(x0) - np.asarray(point)))
+    b = float(n @ np.asarray(v0))
+    a = 0.5 * float(n @ G_VEC)
+    if abs(a) < 1e-15:
+        if b >= 0:
+            return None
+        t = -c / b
+        return t if t > 1e-12 else None  # c < 0: already past the line, moving away
+    disc = b * b - 4 * a * c
+    if disc < 0:
+        return None
+    sq = math.sqrt(disc)
+    roots = sorted(((-b - sq) / (2 * a), (-b + sq) / (2 * a)))
+    # the crossing from the normal side downward: d(t) decreasing through 0
+    for r in roots:
+        if r > 1e-12 and (b + 2 * a * r) <= 0:
+            return r
+    return None
+
+
+def vertex_heights(obj: RigidObject, x, phi, point, normal):
+    """Signed distances (..., N) of all vertices of ``obj`` at pose (x, phi) above the line."""
+    V = np.einsum("...ij,nj->...ni", rot(phi), obj.vertices) + np.asarray(x)[..., None, :]
+    return (V - np.asarray(point)) @ np.asarray(normal)
+
+
+def polygon_landing_time(obj: RigidObject, x0, v0, phi0, omega0, point, normal, t_max,
+                         n_grid: int = 400):
+    """First time in (0, t_max] at which a vertex of the flying polygon reaches the line,
+    with the vertex index, or (None, None).  Grid search then Brent's method."""
+    ts = np.linspace(0.0, t_max, n_grid + 1)
+    x, _, phi, _ = flight_state(x0, v0, phi0, omega0, ts)
+    d = vertex_heights(obj, x, phi, point, normal).min(-1)
+    below = np.nonzero(d[1:] <= 0)[0]
+    if len(below) == 0:
+        return None, None
+    k = below[0] + 1
+
+    def h(t):
+        xx, _, pp, _ = flight_state(x0, v0, phi0, omega0, t)
+        return float(vertex_heights(obj, xx, pp, point, normal).min())
+
+    t_hit = brentq(h, ts[k - 1], ts[k], xtol=1e-12) if h(ts[k - 1]) > 0 else ts[k - 1]
+    xx, _, pp, _ = flight_state(x0, v0, phi0, omega0, t_hit)
+    return t_hit, int(np.argmin(vertex_heights(obj, xx, pp, point, normal)))
+
+
+def bang_bang(theta0: float, dtheta0: float, theta_c: float, A: float):
+    """Time-optimal rest-to-target move under |ddtheta| <= A.
+
+    Returns (t_total, t_switch, a_first): accelerate with a_first = +-A until t_switch,
+    then with -a_first until t_total, arriving at theta_c at rest.
+    """
+    d = theta_c - theta0
+    stop = dtheta0 * abs(dtheta0) / (2 * A)  # signed stopping distance under full braking
+    s = 1.0 if d >= stop else -1.0
+    vp = s * math.sqrt(max(s * A * d + 0.5 * dtheta0 ** 2, 0.0))
+    t1 = (vp - dtheta0) / (s * A)
+    t2 = vp / (s * A)
+    return t1 + t2, t1, s * A
+
+
+def bang_bang_time_gradient(theta0, dtheta0, theta_c, A):
+    """(t_total, d t/d theta0, d t/d dtheta0) of :func:`bang_bang` (closed form)."""
+    d = theta_c - theta0
+    stop = dtheta0 * abs(dtheta0) / (2 * A)
+    s = 1.0 if d >= stop else -1.0
+    q = max(s * A * d + 0.5 * dtheta0 ** 2, 1e-300)
+    vp = s * math.sqrt(q)
+    T = (2 * vp - dtheta0) / (s * A)
+    dvp_dth0 = s * (-s * A) / (2 * math.sqrt(q))
+    dvp_ddth0 = s * dtheta0 / (2 * math.sqrt(q))
+    return T, 2 * dvp_dth0 / (s * A), (2 * dvp_ddth0 - 1) / (s * A)
+
+
+def bang_bang_profile(theta0, dtheta0, theta_c, A, t):
+    """Arm state (theta, dtheta, ddtheta) along the bang-bang move at times t >= 0 (held at
+    rest at theta_c after it ends)."""
+    T, t1, a1 = bang_bang(theta0, dtheta0, theta_c, A)
+    t = np.asarray(t, dtype=float)
+    th = np.empty_like(t)
+    dth = np.empty_like(t)
+    ddth = np.empty_like(t)
+    first = t <= t1
+    th1 = theta0 + dtheta0 * t1 + 0.5 * a1 * t1 ** 2
+    v1 = dtheta0 + a1 * t1
+    tt = t[first]
+    th[first] = theta0 + dtheta0 * tt + 0.5 * a1 * tt ** 2
+    dth[first] = dtheta0 + a1 * tt
+    ddth[first] = a1
+    second = (~first) & (t <= T)
+    tt = t[second] - t1
+    th[second] = th1 + v1 * tt - 0.5 * a1 * tt ** 2
+    dth[second] = v1 - a1 * tt
+    ddth[second] = -a1
+    rest = t > T
+    th[rest] = theta_c
+    dth[rest] = 0.0
+    ddth[rest] = 0.0
+    return th, dth, ddth
