@@ -26,17 +26,18 @@ tasks:
 
   # ---- The paper's four tasks (Lynch and Mason 1996, section 6) -------------------------
   # Snatch (rg): "transfer an object initially at rest on a table to rest on the
-  # manipulator"; 9 knots; "the goal is any statically stable configuration after the roll";
-  # "the initial guess is for the arm to remain motionless".
-  # assumption (geometry; the paper shows it only in its Figure 5): the block stands on a
-  # thin shelf (3 cm board, top at y = 0.3436 m, from x = 0.25 to 0.45 m) overhanging its
-  # right edge by 1.5 cm.  The palm, nearly upright (73 deg), touches the block's bottom-right
-  # corner (vertex 1) 4.5 cm from the palm's lower end, leaning 0.3 rad away from the block's
-  # right face: psi0 = -pi/2 + 0.3, theta0 = pi/4 - 0.3 puts the block flat (phi = 0).  The
-  # arm's top face passes under the board's edge.  The block rolls on vertex 1 until its right
-  # face (edge 1) lands on the palm, then the arm brings it to rest.
+  # manipulator. The manipulator accelerates into the object"; 9 knots; "the goal is any
+  # statically stable configuration after the roll"; slowed down "the block is simply pushed
+  # off the table", sped up "the block is thrown".
+  # assumption (geometry; the paper shows it only in its Figure 5): the block stands on its
+  # short face (edge 3 down, phi = pi/2) on a table (top at y = -0.6093 m, from the block's
+  # corner to x = 0.45 m).  The arm hangs straight down (theta0 = -pi/2) with the tip of the
+  # palm (s = 0.098 m) touching the block's bottom-left corner (vertex 3); the palm is then at
+  # 45 deg to the block's bottom face (psi0 = 3 pi/4).  Swinging counter-clockwise the palm
+  # pushes the corner to the right; fast enough the block tips on that corner until its long
+  # face (edge 2) lands on the palm, and the arm brings it to rest.
   snatch:
-    description: snatch the block off a shelf onto the palm (rg)
+    description: snatch the block off a table onto the palm (rg)
     object: block
     phases: rg
     knots: 9
@@ -44,18 +45,18 @@ tasks:
     objective: min_mu
     mu_max: 3.0
     initial:
-      theta: 0.4853981633974483
+      theta: -1.5707963267948966
       dtheta: 0.0
-      contact: {surface: palm, vertex: 1, s: 0.045, psi: -1.2707963267948965}
-    roll: {to_edge: 1}
+      contact: {surface: palm, vertex: 3, s: 0.098, psi: 2.356194490192345}
+    roll: {to_edge: 2}
     limits:
-      theta: [-1.5, 2.5]
+      theta: [-1.58, 1.5]
       durations:
         roll: [0.02, 0.6]
         g2: [0.1, 1.5]
     end_at_rest: true
     obstacles:
-      - {name: shelf, start: [0.25, 0.34357976], end: [0.45, 0.34357976], thickness: 0.03}
+      - {name: table, start: [0.1243, -0.60929646], end: [0.45, -0.60929646], thickness: 0.03}
 
   # Throw (gf): "the arm reorients [the block] on the palm by throwing and catching it"; 7
   # knots; "the goal is a catching configuration where the block is overrotated to

@@ -149,46 +149,75 @@ def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0
             y[k + 1] = psi, dpsi
         return y
 
+    # Sensitivities.  One RK4 step is linear in the perturbations (dy, du at the step's
+    # three distinct times, dh):  dy+ = Phi dy + G [du0; du_half; du1] + g_h dh.  With
+    # A_i = df/dy = [[0, 1], [a_i, 0]] and B_i = df/du = [[0, 0, 0], b_i] at stage i, write
+    # dk_i = P_i dy + Q_i du + r_i dh and build P, Q, r stage by stage from
+    # dy_i = dy + c_i (dh k_{i-1} + h dk_{i-1}); then Phi = I + h/6 sum w_i P_i,
+    # G = h/6 sum w_i Q_i, g_h = sum w_i k_i / 6 + h/6 sum w_i r_i  (w = 1, 2, 2, 1).
+    # The scalar coefficients are built in the loop; the n-wide products run vectorised.
     n = du_half.shape[-1]
-    dy = np.empty((N + 1, 2, n))
+    du_half = np.asarray(du_half, dtype=float)
     dh = np.asarray(dh, dtype=float)
-    S0 = np.array(dy0, dtype=float)  # rows: dpsi/dz, d dpsi/dz
-    dy[0] = S0
+    Phi = np.empty((N, 2, 2))
+    G = np.zeros((N, 2, 9))
+    gh = np.empty((N, 2))
+    zeros9 = [0.0] * 9
     for k in range(N):
-        u0, u1, u2 = U[2 * k], U[2 * k + 1], U[2 * k + 2]
-        du0, du1, du2 = du_half[2 * k], du_half[2 * k + 1], du_half[2 * k + 2]
-        p0, q0 = S0[0], S0[1]
-        # stage 1
-        k1a, k1b, fp, fu = f(psi, dpsi, *u0, partials=True)
-        dk1a = q0
-        dk1b = fp * p0 + fu[0] * du0[0] + fu[1] * du0[1] + fu[2] * du0[2]
-        # stage 2
-        ps, qs = psi + 0.5 * h * k1a, dpsi + 0.5 * h * k1b
-        k2a, k2b, fp, fu = f(ps, qs, *u1, partials=True)
-        p2 = p0 + 0.5 * (dh * k1a + h * dk1a)
-        q2 = q0 + 0.5 * (dh * k1b + h * dk1b)
-        dk2a = q2
-        dk2b = fp * p2 + fu[0] * du1[0] + fu[1] * du1[1] + fu[2] * du1[2]
-        # stage 3
-        ps, qs = psi + 0.5 * h * k2a, dpsi + 0.5 * h * k2b
-        k3a, k3b, fp, fu = f(ps, qs, *u1, partials=True)
-        p3 = p0 + 0.5 * (dh * k2a + h * dk2a)
-        q3 = q0 + 0.5 * (dh * k2b + h * dk2b)
-        dk3a = q3
-        dk3b = fp * p3 + fu[0] * du1[0] + fu[1] * du1[1] + fu[2] * du1[2]
-        # stage 4
-        ps, qs = psi + h * k3a, dpsi + h * k3b
-        k4a, k4b, fp, fu = f(ps, qs, *u2, partials=True)
-        p4 = p0 + dh * k3a + h * dk3a
-        q4 = q0 + dh * k3b + h * dk3b
-        dk4a = q4
-        dk4b = fp * p4 + fu[0] * du2[0] + fu[1] * du2[1] + fu[2] * du2[2]
-        sa = k1a + 2 * k2a + 2 * k3a + k4a
-        sb = k1b + 2 * k2b + 2 * k3b + k4b
-        psi += h / 6 * sa
-        dpsi += h / 6 * sb
-        S0 = np.stack([p0 + dh * (sa / 6) + (h / 6) * (dk1a + 2 * dk2a + 2 * dk3a + dk4a),
-                       q0 + dh * (sb / 6) + (h / 6) * (dk1b + 2 * dk2b + 2 * dk3b + dk4b)])
+        us = (U[2 * k], U[2 * k + 1], U[2 * k + 1], U[2 * k + 2])
+        # P = [[p00, p01], [p10, p11]]; Q rows q0, q1 (9 each); r = (r0, r1)
+        p00 = p01 = p10 = p11 = 0.0
+        q0, q1 = zeros9, zeros9
+        r0 = r1 = 0.0
+        ka = kb = 0.0
+        s00 = s01 = s10 = s11 = 0.0
+        sq0, sq1 = [0.0] * 9, [0.0] * 9
+        sr0 = sr1 = ska = skb = 0.0
+        for i, (c, w, slot) in enumerate(((0.0, 1.0, 0), (0.5, 2.0, 3), (0.5, 2.0, 3),
+                                          (1.0, 1.0, 6))):
+            ch = c * h
+            ka_n, kb_n, a, b = f(psi + ch * ka, dpsi + ch * kb, *us[i], partials=True)
+            # dy_i = My dy + Mu du + mh dh
+            m00, m01, m10, m11 = 1.0 + ch * p00, ch * p01, ch * p10, 1.0 + ch * p11
+            mu0 = [ch * x for x in q0]
+            mu1 = [ch * x for x in q1]
+            mh0, mh1 = c * (ka + h * r0), c * (kb + h * r1)
+            # dk_i = A_i dy_i + B_i du_i, A_i = [[0, 1], [a, 0]], B_i = [[0]*3, b]
+            p00, p01, p10, p11 = m10, m11, a * m00, a * m01
+            q0 = mu1
+            q1 = [a * x for x in mu0]
+            q1[slot] += b[0]
+            q1[slot + 1] += b[1]
+            q1[slot + 2] += b[2]
+            r0, r1 = mh1, a * mh0
+            ka, kb = ka_n, kb_n
+            s00 += w * p00
+            s01 += w * p01
+            s10 += w * p10
+            s11 += w * p11
+            for j in range(9):
+                sq0[j] += w * q0[j]
+                sq1[j] += w * q1[j]
+            sr0 += w * r0
+            sr1 += w * r1
+            ska += w * ka
+            skb += w * kb
+        h6 = h / 6
+        Phi[k] = ((1.0 + h6 * s00, h6 * s01), (h6 * s10, 1.0 + h6 * s11))
+        G[k, 0] = sq0
+        G[k, 1] = sq1
+        G[k] *= h6
+        gh[k] = (ska / 6 + h6 * sr0, skb / 6 + h6 * sr1)
+        psi += h6 * ska
+        dpsi += h6 * skb
         y[k + 1] = psi, dpsi
-        dy[k + 1] = S0
+    # du stacked per step: (N, 9, n) from half-step samples 2k, 2k+1, 2k+2
+    DU = np.concatenate([du_half[0:-1:2], du_half[1::2], du_half[2::2]], axis=1)
+    Gamma = np.einsum("kij,kjn->kin", G, DU) + gh[:, :, None] * dh[None, None, :]
+    dy = np.empty((N + 1, 2, n))
+    S = np.array(dy0, dtype=float)
+    dy[0] = S
+    for k in range(N):
+        S = Phi[k] @ S + Gamma[k]
+        dy[k + 1] = S
     return y, dy

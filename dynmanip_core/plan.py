@@ -1,0 +1,198 @@
+"""Plan records and the plan file (JSON; schema in docs/plan-file.md).
+
+A :class:`Plan` is what the planner returns: whether it succeeded and why, the solution
+(knots, phase durations, mu), solver figures, the independent re-check, the arm trajectory
+sampled finely (t, theta, dtheta, ddtheta, feed-forward torque, phase) and the predicted
+object trajectory (t, x, y, phi, velocities, mode).  Plans are data: they never refer back
+to the problem object that produced them.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA = "dynmanip.plan/1"
+
+ARM_FIELDS = ("t", "theta", "dtheta", "ddtheta", "effort")
+OBJECT_FIELDS = ("t", "x", "y", "phi", "dx", "dy", "dphi")
+
+
+@dataclass
+class ArmTrajectory:
+    """Arm motion sampled on a fine, increasing time grid (s, rad, rad/s, rad/s^2, N m)."""
+
+    t: np.ndarray
+    theta: np.ndarray
+    dtheta: np.ndarray
+    ddtheta: np.ndarray
+    effort: np.ndarray
+    phase: list  # phase name per sample
+
+    def __post_init__(self):
+        for name in ARM_FIELDS:
+            setattr(self, name, np.asarray(getattr(self, name), dtype=float))
+        n = len(self.t)
+        if any(len(getattr(self, k)) != n for k in ARM_FIELDS) or len(self.phase) != n:
+            raise ValueError("arm trajectory fields must all have the same length")
+        if n < 2 or np.any(np.diff(self.t) <= 0):
+            raise ValueError("arm trajectory times must be strictly increasing (>= 2 samples)")
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def sample(self, t):
+        """(theta, dtheta, ddtheta, effort) at time(s) t, held at the ends.
+
+        Position uses cubic Hermite interpolation on (theta, dtheta); the rest are linear.
+        """
+        t = np.asarray(t, dtype=float)
+        tc = np.clip(t, self.t[0], self.t[-1])
+        k = np.clip(np.searchsorted(self.t, tc, side="right") - 1, 0, len(self.t) - 2)
+        h = self.t[k + 1] - self.t[k]
+        s = (tc - self.t[k]) / h
+        h00 = 2 * s ** 3 - 3 * s ** 2 + 1
+        h10 = s ** 3 - 2 * s ** 2 + s
+        h01 = -2 * s ** 3 + 3 * s ** 2
+        h11 = s ** 3 - s ** 2
+        th = (h00 * self.theta[k] + h10 * h * self.dtheta[k] + h01 * self.theta[k + 1]
+              + h11 * h * self.dtheta[k + 1])
+
+        def lin(a):
+            return a[k] + s * (a[k + 1] - a[k])
+        return th, lin(self.dtheta), lin(self.ddtheta), lin(self.effort)
+
+    def phase_at(self, t: float) -> str:
+        k = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 1))
+        return self.phase[k]
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k).tolist() for k in ARM_FIELDS}
+        d["phase"] = list(self.phase)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ArmTrajectory":
+        return cls(**{k: d[k] for k in ARM_FIELDS}, phase=list(d["phase"]))
+
+
+@dataclass
+class ObjectTrajectory:
+    """Predicted (or simulated) object motion in W with the contact mode per sample."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    phi: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    dphi: np.ndarray
+    mode: list
+
+    def __post_init__(self):
+        for name in OBJECT_FIELDS:
+            setattr(self, name, np.asarray(getattr(self, name), dtype=float))
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k).tolist() for k in OBJECT_FIELDS}
+        d["mode"] = list(self.mode)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ObjectTrajectory":
+        return cls(**{k: d[k] for k in OBJECT_FIELDS}, mode=list(d["mode"]))
+
+    @property
+    def final_pose(self) -> np.ndarray:
+        return np.array([self.x[-1], self.y[-1], self.phi[-1]])
+
+
+@dataclass
+class Plan:
+    """The result of planning one task (or a composed sequence)."""
+
+    task: str
+    success: bool
+    message: str
+    mu: float = float("nan")
+    knots: list = field(default_factory=list)
+    durations: dict = field(default_factory=dict)  # phase key -> s
+    phases: list = field(default_factory=list)  # [{name, mode, start, end}]
+    solver: dict = field(default_factory=dict)  # iterations, evaluations, time, starts, ...
+    check: dict = field(default_factory=dict)  # feasible, tolerance, worst, violations
+    arm: ArmTrajectory | None = None
+    object: ObjectTrajectory | None = None
+    spec: dict = field(default_factory=dict)  # the task spec it solved (plain data)
+    goal: dict = field(default_factory=dict)  # goal pose etc. for judging execution
+    parts: list = field(default_factory=list)  # for sequences: the primitive plans' names
+
+    def to_dict(self) -> dict:
+        return {
+            "schema": SCHEMA,
+            "task": self.task,
+            "success": bool(self.success),
+            "message": self.message,
+            "spec": self.spec,
+            "solution": {"knots": list(map(float, self.knots)),
+                         "durations": {k: float(v) for k, v in self.durations.items()},
+                         "mu": float(self.mu)},
+            "phases": self.phases,
+            "solver": self.solver,
+            "check": self.check,
+            "goal": self.goal,
+            "parts": self.parts,
+            "arm_trajectory": self.arm.to_dict() if self.arm is not None else None,
+            "object_trajectory": self.object.to_dict() if self.object is not None else None,
+        }
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(_plain(self.to_dict()), indent=1))
+        return path
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Plan":
+        if d.get("schema") != SCHEMA:
+            raise ValueError(f"not a dynmanip plan file: schema {d.get('schema')!r}, "
+                             f"expected {SCHEMA!r}")
+        sol = d.get("solution", {})
+        arm = d.get("arm_trajectory")
+        obj = d.get("object_trajectory")
+        return cls(task=d["task"], success=d["success"], message=d["message"],
+                   mu=sol.get("mu", float("nan")), knots=sol.get("knots", []),
+                   durations=sol.get("durations", {}), phases=d.get("phases", []),
+                   solver=d.get("solver", {}), check=d.get("check", {}),
+                   arm=ArmTrajectory.from_dict(arm) if arm else None,
+                   object=ObjectTrajectory.from_dict(obj) if obj else None,
+                   spec=d.get("spec", {}), goal=d.get("goal", {}), parts=d.get("parts", []))
+
+    @classmethod
+    def load(cls, path) -> "Plan":
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        return cls.from_dict(d)
+
+
+def _plain(x):
+    """Make numpy scalars/arrays JSON-serialisable; NaN becomes null."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return None if not np.isfinite(v) else v
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x

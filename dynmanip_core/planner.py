@@ -1,0 +1,589 @@
+"""The dynamic manipulation planner: multi-start SQP, independent re-check, plans.
+
+``plan(library, name)`` solves a task (or a composed sequence) and returns a
+:class:`dynmanip_core.plan.Plan`.  An infeasible request comes back as a Plan with
+``success=False`` and the constraints that could not be met; a bad request (unknown task,
+bad override) raises ``ValueError`` / ``KeyError`` naming what was wrong.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import warnings
+
+import numpy as np
+from scipy.optimize import least_squares, minimize
+
+from .bspline import UniformCubicBSpline
+from .contact import flush_angle, pose_on_surface, roll_bounds
+from .flight import bang_bang_profile, flight_state, grasp_release_state, roll_release_state
+from .kinematics import point_acceleration, point_position, point_velocity
+from .model import GRAVITY, CatchGoal, Carry, Contact, Library, StateGoal, Task, rot
+from .motor import inverse_dynamics, object_torque
+from .plan import ArmTrajectory, ObjectTrajectory, Plan
+from .problem import DEFAULT_DURATIONS, ManipulationProblem
+from .recheck import recheck
+from .roll import RollGeometry, integrate_roll, roll_dynamics
+
+SAMPLE_DT = 1e-3  # s, plan file sampling
+HOLD = 0.5  # s of rest appended after the motion
+
+
+# ------------------------------------------------------------------------------ overrides
+def apply_overrides(task: Task, overrides: dict | None) -> Task:
+    """A copy of ``task`` with dotted-path fields replaced, e.g. {'initial_theta': 0.1,
+    'goal.theta': -0.2, 'contact.s': 0.05, 'mu_fixed': 1.2}.  Unknown paths raise."""
+    for path, value in (overrides or {}).items():
+        parts = path.split(".")
+        task = _replace_path(task, parts, value, path)
+    return task
+
+
+def _replace_path(record, parts, value, full):
+    if not dataclasses.is_dataclass(record):
+        raise ValueError(f"override {full!r}: {parts[0]!r} is not a field of a record")
+    names = {f.name for f in dataclasses.fields(record)}
+    if parts[0] not in names:
+        raise ValueError(f"override {full!r}: unknown field {parts[0]!r} of "
+                         f"{type(record).__name__}; known: {', '.join(sorted(names))}")
+    if len(parts) == 1:
+        old = getattr(record, parts[0])
+        if isinstance(old, (int, float)) and not isinstance(old, bool) and value is not None:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value):
+                raise ValueError(f"override {full!r}: expected a finite number, got {value!r}")
+            value = type(old)(value) if isinstance(old, float) else value
+        return dataclasses.replace(record, **{parts[0]: value})
+    child = getattr(record, parts[0])
+    return dataclasses.replace(record, **{parts[0]: _replace_path(child, parts[1:], value,
+                                                                  full)})
+
+
+# ------------------------------------------------------------------------- initial guesses
+def _rest_to_rest(a: float, delta: float):
+    """Profile f(tau) = delta (a tau^2 + b tau^3 + c tau^4 + d tau^5) from rest to rest at
+    delta with a chosen initial acceleration (2 a delta / T^2) and zero end acceleration."""
+    M = np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]])
+    b, c, d = np.linalg.solve(M, [1.0 - a, -2.0 * a, -2.0 * a])
+
+    def f(tau):
+        return delta * (a * tau ** 2 + b * tau ** 3 + c * tau ** 4 + d * tau ** 5)
+    return f
+
+
+def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int = 0):
+    """Deterministic starts: guesses shaped for the task type, then seeded random ones."""
+    task = problem.task
+    K = problem.K
+    durs = {}
+    for k in problem.phase_keys:
+        lo, hi = problem.duration_bounds(k)
+        guess = 0.2 if k == "roll" else 0.3
+        if task.phases.startswith("r"):
+            guess = {"roll": 0.1, "g2": 0.3}.get(k, guess)
+        durs[k] = min(max(guess, lo), hi)
+    T = sum(durs[k] for k in problem.contact_phases)
+    spline = problem.spline
+    x = np.linspace(0.0, 1.0, K)
+    shapes = []
+    ph = task.phases
+    if ph in ("gf", "grf", "rgf"):
+        # swing through the release: wind back, then accelerate forwards
+        goal_th = problem.catch["theta"] if problem.catch else task.initial_theta
+        shapes.append(0.8 * x ** 2)
+        shapes.append(-0.3 * np.sin(np.pi * x) + 0.9 * x ** 3)
+        shapes.append(0.6 * np.sin(np.pi * x))
+        shapes.append(-0.6 * x ** 2)
+        del goal_th
+    elif ph.startswith("r"):
+        # a snatch: accelerate hard into the object from rest, then come to rest
+        for a, delta in ((10.0, 0.8), (8.0, 0.7), (12.0, 0.9)):
+            shapes.append(("profile", _rest_to_rest(a, delta)))
+    elif "r" in ph:
+        # wind up, then swing (the roll task's windup)
+        shapes.append(-0.3 * np.sin(np.pi * x))
+        shapes.append(0.3 * np.sin(np.pi * x))
+        shapes.append(-0.4 * np.sin(2 * np.pi * x))
+        shapes.append(0.5 * x)
+    else:
+        shapes.append(np.zeros(K))
+        shapes.append(0.2 * np.sin(np.pi * x))
+    rng = np.random.default_rng(seed)
+    for _ in range(n_random):
+        shapes.append(np.cumsum(rng.normal(0.0, 0.15, K)))
+    starts = []
+    for i, shape in enumerate(shapes):
+        if isinstance(shape, tuple):  # a time profile theta0 + f(t / T): fit the knots,
+            tt = np.linspace(0.0, T, 4 * K)  # the start state weighted to hold exactly
+            B0, B1 = spline.bases(np.array([0.0]), T, (0, 1))
+            A = np.vstack([spline.basis(tt, T), 1e4 * B0, 1e4 * B1])
+            rhs = np.concatenate([task.initial_theta + shape[1](tt / T),
+                                  [1e4 * task.initial_theta, 1e4 * task.initial_dtheta]])
+            knots = np.linalg.lstsq(A, rhs, rcond=None)[0]
+        else:
+            knots = spline.initial_knots(task.initial_theta, task.initial_dtheta, T, shape)
+        if task.end_at_rest and not problem.has_flight:
+            knots[-3:] = knots[-3]  # end at rest
+        lo, hi = problem.theta_limits()
+        knots = np.clip(knots, lo - 1.0, hi + 1.0)  # the knot bounds of the NLP
+        z = list(knots) + [durs[k] for k in problem.phase_keys]
+        if problem.mu_free:
+            z.append(min(1.0, task.mu_max))
+        starts.append(("shaped" if i < len(shapes) - n_random else "random", np.array(z)))
+    return starts
+
+
+# ------------------------------------------------------------------------------- solving
+def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60):
+    """Phase 1: least-squares on the constraint violations (equality residuals and the
+    negative parts of the inequalities), within the bounds.  SQP from a far-off guess can
+    stall on inconsistent linearisations; from the restored point it starts near the
+    feasible set.  Returns (z, function evaluations)."""
+    lo, hi = np.array(problem.bounds(), dtype=float).T
+    z0 = np.clip(z0, lo, hi)
+    # the start state is where the task is, not something to trade: weigh it heavily
+    w_eq = np.concatenate([np.full(b.size, 100.0 if b.name == "initial_state" else 1.0)
+                           for b in problem.blocks if b.kind == "eq"])
+
+    def residual(z):
+        e, _ = problem.constraint_values(z, "eq")
+        g, _ = problem.constraint_values(z, "ineq")
+        return np.concatenate([w_eq * e, np.minimum(g, 0.0)])
+
+    def jacobian(z):
+        _, Je = problem.constraint_values(z, "eq")
+        g, Jg = problem.constraint_values(z, "ineq")
+        return np.vstack([w_eq[:, None] * Je, Jg * (g < 0)[:, None]])
+
+    res = least_squares(residual, z0, jac=jacobian, bounds=(lo, hi), method="trf",
+                        max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    return res.x, int(res.nfev)
+
+
+def nlp_violation(problem: ManipulationProblem, z) -> float:
+    """Largest violation of the NLP's own (sampled, scaled) constraints at z."""
+    e, _ = problem.constraint_values(z, "eq")
+    g, _ = problem.constraint_values(z, "ineq")
+    return float(max(np.max(np.abs(e), initial=0.0), np.max(-g, initial=0.0)))
+
+
+def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = True,
+                rounds: int = 2, feasible_tol: float = 1e-6):
+    """One start: feasibility restoration, then SLSQP; if SLSQP stops at an infeasible
+    point, restore from there and run it again (``rounds`` times at most).
+
+    SLSQP's iterates are watched: the best one that satisfies every NLP constraint (within
+    ``feasible_tol``) is kept, as CFSQP keeps feasible iterates, so a run that wanders off
+    after reaching the feasible set still returns its best feasible point.  Returns dict with
+    z, objective, iterations, evaluations, time, status, message.
+    """
+    opts = problem.opts
+    ev0 = problem.n_evaluations
+    t0 = time.perf_counter()
+    cons = []
+    for kind in ("ineq", "eq"):
+        if any(b.kind == kind for b in problem.blocks):
+            cons.append({"type": kind,
+                         "fun": (lambda z, k=kind: problem.constraint_values(z, k)[0]),
+                         "jac": (lambda z, k=kind: problem.constraint_values(z, k)[1])})
+    best = {"f": np.inf, "z": None}
+
+    def watch(z):
+        if nlp_violation(problem, z) <= feasible_tol:
+            f = problem.objective(z)[0]
+            if f < best["f"]:
+                best.update(f=f, z=np.array(z, dtype=float))
+
+    z = z0
+    iterations = 0
+    for _ in range(rounds):
+        if restore:
+            z, _ = restore_feasibility(problem, z)
+        watch(z)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = minimize(problem.objective, z, jac=True, method="SLSQP",
+                           bounds=problem.bounds(), constraints=cons, callback=watch,
+                           options={"maxiter": maxiter or opts["maxiter"],
+                                    "ftol": opts["ftol"]})
+        iterations += int(res.nit)
+        z = res.x
+        watch(z)
+        if nlp_violation(problem, z) <= feasible_tol:
+            break
+    if best["z"] is not None:
+        z = best["z"]
+    return {"z": z, "objective": float(problem.objective(z)[0]), "iterations": iterations,
+            "evaluations": problem.n_evaluations - ev0, "time": time.perf_counter() - t0,
+            "status": int(res.status), "message": str(res.message),
+            "nlp_violation": nlp_violation(problem, z)}
+
+
+def _lookup(library: Library, name: str):
+    if name in library.tasks:
+        return library.tasks[name]
+    if name in library.sequences:
+        return library.sequences[name]
+    known = sorted(list(library.tasks) + list(library.sequences))
+    raise KeyError(f"unknown task {name!r}; known: {', '.join(known)}")
+
+
+def plan(library: Library, name: str, overrides: dict | None = None, progress=None,
+         n_random: int = 4, options: dict | None = None) -> Plan:
+    """Plan task or sequence ``name`` of the library."""
+    item = _lookup(library, name)
+    if isinstance(item, Task):
+        return plan_task(library, apply_overrides(item, overrides), progress=progress,
+                         n_random=n_random, options=options)
+    if overrides:
+        raise ValueError(f"{name!r} is a sequence; overrides apply to single tasks only")
+    return plan_sequence(library, item, progress=progress, n_random=n_random, options=options)
+
+
+def plan_task(library: Library, task: Task, progress=None, n_random: int = 4,
+              options: dict | None = None) -> Plan:
+    """Multi-start SQP for one primitive; the best re-checked start wins."""
+    if task.object not in library.objects:
+        raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
+    obj = library.objects[task.object]
+    problem = ManipulationProblem(library.arm, obj, task, options).add_defaults()
+    t_start = time.perf_counter()
+    runs = []
+    best = None
+    for i, (kind, z0) in enumerate(initial_guesses(problem, n_random=n_random)):
+        run = solve_start(problem, z0)
+        chk = recheck(problem, run["z"])
+        run.update(start=i, kind=kind, check=chk, feasible=chk["feasible"],
+                   mu=float(problem.unpack(run["z"])[2]))
+        runs.append(run)
+        if progress is not None:
+            progress(run)
+        if chk["feasible"] and (best is None or run["objective"] < best["objective"]):
+            best = run
+    elapsed = time.perf_counter() - t_start
+    solver = {"starts": len(runs), "feasible_starts": sum(r["feasible"] for r in runs),
+              "time": elapsed,
+              "iterations": int(sum(r["iterations"] for r in runs)),
+              "evaluations": int(sum(r["evaluations"] for r in runs)),
+              "runs": [{k: r[k] for k in ("start", "kind", "iterations", "evaluations",
+                                          "time", "status", "message", "objective", "mu",
+                                          "feasible")} for r in runs]}
+    if best is None:
+        closest = min(runs, key=lambda r: sum(v["violation"] / v["tolerance"]
+                                              for v in r["check"]["violations"]))
+        reasons = "; ".join(f"{v['constraint']} violated by {v['violation']:.3g} "
+                            f"({v['unit']}, tolerance {v['tolerance']:g})"
+                            for v in closest["check"]["violations"][:4])
+        return Plan(task=task.name, success=False,
+                    message=f"no feasible plan in {len(runs)} starts; closest start "
+                            f"{closest['start']}: {reasons}",
+                    solver=solver, check=closest["check"], spec=task_spec(task))
+    solver.update(best_start=best["start"], best_iterations=best["iterations"],
+                  best_evaluations=best["evaluations"], best_time=best["time"],
+                  max_violation=max(v["violation"] / v["tolerance"]
+                                    for v in best["check"]["worst"]) if best["check"][
+                      "worst"] else 0.0)
+    return build_plan(problem, best["z"], solver, best["check"])
+
+
+def task_spec(task: Task) -> dict:
+    def plain(x):
+        if dataclasses.is_dataclass(x):
+            d = {f.name: plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+            d["type"] = type(x).__name__
+            return d
+        if isinstance(x, (list, tuple)):
+            return [plain(v) for v in x]
+        if isinstance(x, np.ndarray):
+            return x.tolist()
+        return x
+    return plain(task)
+
+
+# -------------------------------------------------------------------------- plan building
+def build_plan(problem: ManipulationProblem, z, solver: dict, check: dict) -> Plan:
+    """Sample the solution finely: the arm trajectory with feed-forward torque and phase,
+    and the predicted object trajectory; the settled goal pose."""
+    task, arm, obj = problem.task, problem.arm, problem.obj
+    knots, dur, mu = problem.unpack(z)
+    T = float(sum(dur[k] for k in problem.contact_phases))
+    spline = UniformCubicBSpline(task.knots)
+    surf = problem.surface
+    t_all, th_all, dth_all, ddth_all, tau_all, phase_all = [], [], [], [], [], []
+    o = {k: [] for k in ("t", "x", "y", "phi", "dx", "dy", "dphi", "mode")}
+    phases = []
+    start = 0.0
+    release = None
+    for key in problem.contact_phases:
+        d = float(dur[key])
+        n = max(2, int(math.ceil(d / SAMPLE_DT)) + 1)
+        t = start + np.linspace(0.0, d, n)
+        if t_all:
+            t = t[1:]
+        th, dth, ddth = spline.evaluate(knots, T, t)
+        if key == "roll":
+            r = problem.roll
+            geom = RollGeometry.make(obj, surf, r["vertex"], r["s"])
+            N = 2 * (n - 1)
+            u_half = np.stack(spline.evaluate(knots, T, start + np.linspace(0.0, d, 2 * N + 1)),
+                              -1)
+            y = integrate_roll(geom, u_half, d / N, (r["psi0"], 0.0))[::2]
+            if len(t) < len(y):
+                y = y[1:]
+            psi, dpsi = y[:, 0], y[:, 1]
+            dyn = roll_dynamics(geom, th, dth, ddth, psi, dpsi)
+            R = rot(th)
+            cm_L = geom.cm_L(psi)
+            x = np.einsum("nij,nj->ni", R, cm_L)
+            F_W = np.einsum("nij,nj->ni", R, dyn["F_L"])
+            tau_obj = object_torque(x, F_W, obj.inertia * dyn["alpha"])
+            w = dth + dpsi
+            r_W = np.einsum("nij,nj->ni", R, dyn["r_L"])
+            vP = point_velocity(th, dth, geom.P)
+            v = vP - w[:, None] * np.stack([-r_W[:, 1], r_W[:, 0]], -1)
+            phi = th + geom.beta + psi
+            release = ("roll", th[-1], dth[-1], psi[-1], dpsi[-1], geom)
+            mode = "roll"
+        else:
+            g = problem.geom[key]
+            c = g["c_L"]
+            x = point_position(th, c)
+            a = point_acceleration(th, dth, ddth, c)
+            F_W = obj.mass * (a - np.array([0.0, -GRAVITY]))
+            tau_obj = object_torque(x, F_W, obj.inertia * ddth)
+            v = point_velocity(th, dth, c)
+            phi = th + g["phi_L"]
+            w = dth
+            release = ("grasp", th[-1], dth[-1], g)
+            mode = "grasp"
+        tau = inverse_dynamics(arm, dth, ddth, tau_obj)
+        t_all.append(t), th_all.append(th), dth_all.append(dth), ddth_all.append(ddth)
+        tau_all.append(tau)
+        phase_all += [key] * len(t)
+        o["t"].append(t), o["x"].append(x[:, 0]), o["y"].append(x[:, 1]), o["phi"].append(phi)
+        o["dx"].append(v[:, 0]), o["dy"].append(v[:, 1]), o["dphi"].append(w)
+        o["mode"] += [mode] * len(t)
+        phases.append({"name": key, "mode": mode, "start": start, "end": start + d,
+                       "surface": surf.name})
+        start += d
+
+    goal = {}
+    if problem.has_flight:
+        tf = float(dur["flight"])
+        if release[0] == "roll":
+            _, th_r, dth_r, psi_r, dpsi_r, geom = release
+            x0, v0, phi0, w0 = roll_release_state(th_r, dth_r, geom.P, geom.r_L(psi_r),
+                                                  geom.beta + psi_r, dpsi_r)
+        else:
+            _, th_r, dth_r, g = release
+            x0, v0, phi0, w0 = grasp_release_state(th_r, dth_r, g["c_L"], g["phi_L"])
+        n = max(2, int(math.ceil(tf / SAMPLE_DT)) + 1)
+        ts = np.linspace(0.0, tf, n)[1:]
+        if problem.catch is not None:
+            A = problem.opts["brake_fraction"] * arm.motor.peak_torque / arm.inertia
+            th, dth, ddth = bang_bang_profile(th_r, dth_r, problem.catch["theta"], A, ts)
+        else:
+            th, dth, ddth = np.full_like(ts, th_r), np.zeros_like(ts), np.zeros_like(ts)
+            # without a catch the arm brakes to rest (bang-bang to its stopping point)
+            A = problem.opts["brake_fraction"] * arm.motor.peak_torque / arm.inertia
+            stop = th_r + dth_r * abs(dth_r) / (2 * A)
+            th, dth, ddth = bang_bang_profile(th_r, dth_r, stop, A, ts)
+        tau = inverse_dynamics(arm, dth, ddth, 0.0)
+        t_all.append(T + ts), th_all.append(th), dth_all.append(dth), ddth_all.append(ddth)
+        tau_all.append(tau)
+        phase_all += ["flight"] * len(ts)
+        xs, vs, phis, ws = flight_state(x0, v0, phi0, w0, ts)
+        o["t"].append(T + ts), o["x"].append(xs[:, 0]), o["y"].append(xs[:, 1])
+        o["phi"].append(phis), o["dx"].append(vs[:, 0]), o["dy"].append(vs[:, 1])
+        o["dphi"].append(ws)
+        o["mode"] += ["flight"] * len(ts)
+        phases.append({"name": "flight", "mode": "flight", "start": T, "end": T + tf})
+        end = T + tf
+        if problem.catch is not None:
+            cg = task.goal
+            cs = arm.surface(cg.surface)
+            lo, hi = roll_bounds(obj, cg.vertex)
+            psi_land = cg.psi
+            settle = lo if abs(psi_land - lo) <= abs(psi_land - hi) else hi
+            c_L, phi_L = pose_on_surface(cs, obj.vertex(cg.vertex), cg.s, settle)
+            xg = rot(cg.theta) @ c_L
+            edge = cg.vertex if settle == lo else (cg.vertex - 1) % obj.n_vertices
+            s_edge = cg.s if settle == lo else cg.s - obj.edge_length(edge)
+            goal = {"pose": [float(xg[0]), float(xg[1]), float(cg.theta + phi_L)],
+                    "theta": float(cg.theta),
+                    "contact": {"surface": cs.name, "edge": int(edge), "s": float(s_edge)},
+                    "touchdown": {"t": end, "x": float(xs[-1, 0]), "y": float(xs[-1, 1]),
+                                  "phi": float(phis[-1])}}
+        else:
+            goal = {"pose": [float(xs[-1, 0]), float(xs[-1, 1]), float(phis[-1])],
+                    "state": dict(problem.goal_values)}
+        th_end = float(th[-1])
+    else:
+        end = T
+        g = problem.geom[problem.contact_phases[-1]]
+        th_end = float(th_all[-1][-1])
+        xg = rot(th_end) @ g["c_L"]
+        goal = {"pose": [float(xg[0]), float(xg[1]), float(th_end + g["phi_L"])],
+                "theta": th_end,
+                "contact": {"surface": surf.name, "edge": int(g["edge"]), "s": float(g["s"])}}
+    # hold at rest
+    th_hold = float(np.concatenate(th_all)[-1])
+    th_hold = th_end
+    ts = end + np.arange(1, int(HOLD / SAMPLE_DT) + 1) * SAMPLE_DT
+    t_all.append(ts), th_all.append(np.full_like(ts, th_hold))
+    dth_all.append(np.zeros_like(ts)), ddth_all.append(np.zeros_like(ts))
+    tau_hold = np.zeros_like(ts)
+    if not problem.has_flight:
+        g = problem.geom[problem.contact_phases[-1]]
+        x = point_position(np.full_like(ts, th_hold), g["c_L"])
+        tau_hold = object_torque(x, np.tile([0.0, obj.mass * GRAVITY], (len(ts), 1)), 0.0)
+    tau_all.append(tau_hold)
+    phase_all += ["hold"] * len(ts)
+    arm_traj = ArmTrajectory(np.concatenate(t_all), np.concatenate(th_all),
+                             np.concatenate(dth_all), np.concatenate(ddth_all),
+                             np.concatenate(tau_all), phase_all)
+    obj_traj = ObjectTrajectory(**{k: np.concatenate(o[k]) for k in o if k != "mode"},
+                                mode=o["mode"])
+    phases.append({"name": "hold", "mode": "rest", "start": end, "end": end + HOLD})
+    goal["settle_after"] = end
+    return Plan(task=task.name, success=True,
+                message=f"planned: mu {float(mu):.4f}, {len(problem.blocks)} constraint "
+                        f"blocks, re-check worst "
+                        f"{check['worst'][0]['constraint'] if check['worst'] else '-'}",
+                mu=float(mu), knots=list(map(float, knots)),
+                durations={k: float(v) for k, v in dur.items()}, phases=phases,
+                solver=solver, check=check, arm=arm_traj, object=obj_traj,
+                spec=task_spec(task), goal=goal)
+
+
+# ------------------------------------------------------------------------------ sequences
+def carry_trajectory(arm, obj, contact_geom, theta_a, theta_b, duration, t0):
+    """Static-equilibrium carry: a minimum-jerk move from theta_a to theta_b."""
+    n = max(2, int(math.ceil(duration / SAMPLE_DT)) + 1)
+    s = np.linspace(0.0, 1.0, n)
+    d = theta_b - theta_a
+    th = theta_a + d * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+    dth = d * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / duration
+    ddth = d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / duration ** 2
+    return t0 + s * duration, th, dth, ddth
+
+
+def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
+                  options: dict | None = None) -> Plan:
+    """Plan a composed task: each primitive starts where the previous one ended, glued by
+    static-equilibrium carries (minimum-jerk moves, checked against the grasp cone)."""
+    from .contact import edge_contact, grasp_margins
+    obj = library.objects[seq.object]
+    arm = library.arm
+    parts = []
+    plans = []
+    theta = None
+    contact = None
+    t_offset = 0.0
+    arm_chunks, obj_chunks, phases = [], [], []
+    total_time = 0.0
+    iters = evals = 0
+    mus = []
+    steps = list(seq.steps)
+    for i, step in enumerate(steps):
+        if isinstance(step, Carry):
+            if contact is None or theta is None:
+                raise ValueError(f"sequence {seq.name!r}: step {i} is a carry before any task")
+            surf = arm.surface(contact.surface)
+            ec = edge_contact(obj, surf, contact.edge, contact.s)
+            t, th, dth, ddth = carry_trajectory(arm, obj, ec, theta, step.theta, step.duration,
+                                                t_offset)
+            x = point_position(th, ec["c_L"])
+            a = point_acceleration(th, dth, ddth, ec["c_L"])
+            F_W = obj.mass * (a - np.array([0.0, -GRAVITY]))
+            F_S = np.einsum("nji,nj->ni", rot(th + surf.angle), F_W)
+            need = np.max(np.abs(F_S[:, 0]) / np.maximum(F_S[:, 1], 1e-12))
+            margins = grasp_margins(F_S, obj.inertia * ddth, ec["q1"], ec["length"], 10.0)
+            if np.min(margins[:, :2]) < 0:
+                return Plan(task=seq.name, success=False,
+                            message=f"carry {i} to theta {step.theta:.3f} rad tips the object "
+                                    f"off edge {contact.edge}", parts=parts)
+            mus.append(float(need))
+            tau = inverse_dynamics(arm, dth, ddth, object_torque(x, F_W, obj.inertia * ddth))
+            v = point_velocity(th, dth, ec["c_L"])
+            arm_chunks.append((t, th, dth, ddth, tau, [f"carry{i}"] * len(t)))
+            obj_chunks.append((t, x[:, 0], x[:, 1], th + ec["phi_L"], v[:, 0], v[:, 1], dth,
+                               ["grasp"] * len(t)))
+            phases.append({"name": f"carry{i}", "mode": "grasp", "start": t[0], "end": t[-1],
+                           "surface": surf.name})
+            parts.append(f"carry({step.theta:.3f})")
+            t_offset = float(t[-1])
+            theta = step.theta
+            continue
+        task = library.tasks[step]
+        if task.object != seq.object:
+            raise ValueError(f"sequence {seq.name!r}: task {step!r} uses object "
+                             f"{task.object!r}, the sequence {seq.object!r}")
+        ov = {}
+        if theta is not None:
+            ov["initial_theta"] = float(theta)
+            ov["initial_dtheta"] = 0.0
+        if contact is not None:
+            if task.contact.kind != "line" or task.contact.surface != contact.surface \
+                    or task.contact.edge != contact.edge \
+                    or abs(task.contact.s - contact.s) > 1e-6:
+                raise ValueError(f"sequence {seq.name!r}: task {step!r} starts with "
+                                 f"{task.contact}, but the previous step ends with {contact}")
+        p = plan_task(library, apply_overrides(task, ov), progress=progress, n_random=n_random,
+                      options=options)
+        plans.append(p)
+        parts.append(step)
+        total_time += p.solver.get("time", 0.0)
+        iters += p.solver.get("iterations", 0)
+        evals += p.solver.get("evaluations", 0)
+        if not p.success:
+            return Plan(task=seq.name, success=False,
+                        message=f"step {i} ({step}) failed: {p.message}", parts=parts,
+                        solver={"time": total_time, "iterations": iters,
+                                "evaluations": evals})
+        mus.append(p.mu)
+        # append the primitive without its hold, shifted in time
+        a = p.arm
+        keep = np.array([ph != "hold" for ph in a.phase])
+        if i == len(steps) - 1:
+            keep[:] = True
+        first = 1 if arm_chunks else 0
+        sel = np.nonzero(keep)[0][first:]
+        arm_chunks.append((a.t[sel] + t_offset, a.theta[sel], a.dtheta[sel], a.ddtheta[sel],
+                           a.effort[sel], [f"{step}:{a.phase[j]}" for j in sel]))
+        ob = p.object
+        obj_chunks.append((ob.t + t_offset, ob.x, ob.y, ob.phi, ob.dx, ob.dy, ob.dphi,
+                           ob.mode))
+        for ph in p.phases:
+            if ph["name"] != "hold" or i == len(steps) - 1:
+                phases.append({**ph, "name": f"{step}:{ph['name']}",
+                               "start": ph["start"] + t_offset, "end": ph["end"] + t_offset})
+        t_offset += p.goal["settle_after"]
+        theta = p.goal["theta"]
+        gc = p.goal["contact"]
+        contact = Contact(surface=gc["surface"], s=gc["s"], edge=gc["edge"])
+        goal = p.goal
+    arm_traj = ArmTrajectory(*[np.concatenate([c[k] for c in arm_chunks]) for k in range(5)],
+                             phase=sum((c[5] for c in arm_chunks), []))
+    # object samples may overlap at phase joints; keep increasing times
+    ot = np.concatenate([c[0] for c in obj_chunks])
+    order = np.concatenate([[True], np.diff(ot) > 0])
+    obj_traj = ObjectTrajectory(*[np.concatenate([c[k] for c in obj_chunks])[order]
+                                  for k in range(7)],
+                                mode=[m for m, keep in zip(sum((c[7] for c in obj_chunks), []),
+                                                           order) if keep])
+    goal = dict(goal)
+    goal["settle_after"] = t_offset
+    return Plan(task=seq.name, success=True,
+                message=f"planned {len(plans)} primitives and "
+                        f"{len(parts) - len(plans)} carries",
+                mu=float(max(mus)), phases=phases,
+                solver={"time": total_time, "iterations": iters, "evaluations": evals,
+                        "primitives": [{"task": q.task, "mu": q.mu, "time": q.solver["time"],
+                                        "iterations": q.solver["iterations"]} for q in plans]},
+                check={"feasible": all(q.check.get("feasible") for q in plans),
+                       "parts": [q.check for q in plans]},
+                arm=arm_traj, object=obj_traj, spec={"sequence": seq.name,
+                                                     "steps": [str(s) for s in steps]},
+                goal=goal, parts=parts)

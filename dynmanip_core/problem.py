@@ -1,0 +1,717 @@
+"""The nonlinear program of Lynch and Mason's planner (paper section 5.1).
+
+Design vector z = (knots c_0..c_{K-1}, phase durations, mu if free).  The contact phases
+(g1, roll, g2) share one uniform cubic B-spline theta(t) on [0, T], T = sum of their
+durations; a flight phase adds its duration t_flight.  Constraints are blocks added with
+``add_*`` methods; each returns a :class:`Block` handle (name, kind, size, scale) so that a
+solve can report *which* constraint failed and by how much.  Every block is written as
+values scaled to order one, ``>= 0`` for inequalities and ``= 0`` for equalities.
+
+Derivatives are exact:
+
+* through the B-spline in closed form: d theta^(k)(t_j)/dz = B_k(t_j) dc
+  + theta^(k+1) dt_j/dz - ((t_j/T) theta^(k+1) + k theta^(k)/T) dT/dz;
+* through the RK4 roll integration by its discrete forward sensitivities
+  (:func:`dynmanip_core.roll.integrate_roll`);
+* through each per-sample function of a handful of scalars (the arm state, psi, mu, the
+  release state) by complex-step differentiation, which is exact to rounding because no
+  difference is taken (f'(x) = Im f(x + i h) / h with h = 1e-30).
+
+One evaluation computes every block at an iterate and is memoised, so objective,
+constraints and their Jacobians share it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bspline import UniformCubicBSpline
+from .contact import edge_contact, flush_angle, pose_on_surface, roll_bounds
+from .model import GRAVITY, Arm, CatchGoal, RigidObject, StateGoal, Task
+
+CS_H = 1e-30
+DEFAULT_DURATIONS = {"g1": (0.05, 1.5), "roll": (0.03, 1.0), "g2": (0.05, 1.5),
+                     "flight": (0.08, 1.2)}
+
+# ---------------------------------------------------------------------------------------
+# Planner options: one defaults table, unknown keys refused (STYLE item 7).
+PLANNER_DEFAULTS = {
+    "torque_fraction": 0.9,  # plan within this fraction of the peak torque
+    "speed_fraction": 0.95,  # ... and of the speed limit
+    "brake_fraction": 0.8,  # bang-bang acceleration: this fraction of the peak torque / J
+    "catch_margin": 0.05,  # s: the arm is at rest this long before the object lands
+    "position_scale": 0.1,  # m: scale of goal position residuals
+    "impact_scale": 1.0,  # m/s: scale of the impact velocity objective
+    "clearance_scale": 0.05,  # m
+    "cone_margin": 0.01,  # m g: contact forces keep this far inside the cone at samples, so
+    #                      the cone also holds between them (the re-check samples 4x denser)
+    "roll_substeps": 4,  # RK4 steps of the roll per sample interval
+    "maxiter": 300,
+    "ftol": 1e-10,
+}
+
+
+def check_options(options: dict | None) -> dict:
+    opts = dict(PLANNER_DEFAULTS)
+    for key, value in (options or {}).items():
+        if key not in PLANNER_DEFAULTS:
+            raise ValueError(f"unknown planner option {key!r}; known: "
+                             f"{', '.join(sorted(PLANNER_DEFAULTS))}")
+        opts[key] = value
+    return opts
+
+
+def complex_step(fun, inputs, n_out_axis_first=True):
+    """Values and partial derivatives of a vectorised function of several scalar inputs.
+
+    ``fun(*inputs)`` -> array (m, ...) broadcasting over the inputs' shape; inputs are
+    arrays of equal shape S.  Returns (values (m, *S), partials (m, *S, k)).
+    """
+    k = len(inputs)
+    base = [np.asarray(x, dtype=complex) for x in inputs]
+    stacked = []
+    for i in range(k):
+        pert = np.zeros((k,) + base[i].shape, dtype=complex)
+        pert[i] = 1j * CS_H
+        stacked.append(base[i][None] + pert)
+    out = np.asarray(fun(*stacked))  # (m, k, *S)
+    values = out[:, 0].real
+    partials = np.moveaxis(out.imag / CS_H, 1, -1)
+    return values, partials
+
+
+@dataclass(frozen=True)
+class Block:
+    """A named constraint block: ``size`` scaled values, ``kind`` 'ineq' (>= 0) or 'eq'."""
+
+    name: str
+    kind: str
+    size: int
+    scale: str  # what one unit of the scaled value means
+    phase: str = ""
+
+
+def _rot_c(a):
+    """cos, sin of complex-safe angle."""
+    return np.cos(a), np.sin(a)
+
+
+SUPPORTED_PHASES = ("g", "rg", "gf", "grg", "grf", "rgf")
+
+
+def parse_phases(phases: str):
+    """Phase keys of a phase string: 'grg' -> (['g1', 'roll', 'g2'], False);
+    'gf' -> (['g1'], True).  A grasp after the roll is g2."""
+    if phases not in SUPPORTED_PHASES:
+        raise ValueError(f"phase sequence {phases!r} is not supported; use one of "
+                         f"{', '.join(SUPPORTED_PHASES)}")
+    keys = []
+    for letter in phases:
+        if letter == "g":
+            keys.append("g2" if "roll" in keys else "g1")
+        elif letter == "r":
+            keys.append("roll")
+    return keys, phases.endswith("f")
+
+
+class ManipulationProblem:
+    """The NLP for one task.  Build with :meth:`from_task`, then ``add_*`` blocks (the
+    default set is added by :meth:`add_defaults`), then evaluate/solve."""
+
+    def __init__(self, arm: Arm, obj: RigidObject, task: Task, options=None):
+        self.arm, self.obj, self.task = arm, obj, task
+        self.opts = check_options(options)
+        self.spline = UniformCubicBSpline(task.knots)
+        self.contact_phases, self.has_flight = parse_phases(task.phases)
+        self.phase_keys = self.contact_phases + (["flight"] if self.has_flight else [])
+        self.p = task.samples
+        self.K = task.knots
+        self.mu_free = task.mu_fixed is None
+        self.n = self.K + len(self.phase_keys) + (1 if self.mu_free else 0)
+        self.i_dur = {k: self.K + i for i, k in enumerate(self.phase_keys)}
+        self.i_mu = self.n - 1 if self.mu_free else None
+        self.blocks: list[Block] = []
+        self._block_funs = []
+        self._cache_key = None
+        self._cache = None
+        self.n_evaluations = 0
+        self._setup_geometry()
+
+    # ----------------------------------------------------------------- geometry of phases
+    def _setup_geometry(self):
+        task, obj, arm = self.task, self.obj, self.arm
+        c0 = task.contact
+        surf = arm.surface(c0.surface)
+        self.surface = surf
+        self.geom = {}
+        if c0.kind == "line":
+            ec = edge_contact(obj, surf, c0.edge, c0.s)
+            first_grasp = {"edge": c0.edge, "s": c0.s, **ec}
+        else:
+            first_grasp = None
+        if "roll" in self.contact_phases:
+            if task.roll_to_edge is None:
+                raise ValueError(f"task {task.name!r}: a roll phase needs roll.to_edge")
+            j = task.roll_to_edge % obj.n_vertices
+            if c0.kind == "line":
+                i = c0.edge
+                if j == (i - 1) % obj.n_vertices:  # pivot about vertex i (its start), ccw
+                    vertex, s_pin, psi0 = i, c0.s, flush_angle(obj, i)
+                elif j == (i + 1) % obj.n_vertices:  # pivot about vertex i+1, cw
+                    vertex, s_pin, psi0 = (i + 1) % obj.n_vertices, c0.s + obj.edge_length(i), \
+                        flush_angle(obj, i)
+                else:
+                    raise ValueError(f"task {task.name!r}: roll.to_edge {j} is not adjacent to "
+                                     f"the grasped edge {i}")
+            else:
+                vertex, s_pin, psi0 = c0.vertex, c0.s, c0.psi
+                if j not in (vertex % obj.n_vertices, (vertex - 1) % obj.n_vertices):
+                    raise ValueError(f"task {task.name!r}: roll.to_edge {j} is not adjacent "
+                                     f"to the pinned vertex {vertex}")
+            lo, hi = roll_bounds(obj, vertex)
+            # unwrap psi0 into [lo - pi, hi + pi] near the bounds
+            psi0 = lo + ((psi0 - lo + np.pi) % (2 * np.pi)) - np.pi
+            if j == vertex % obj.n_vertices:
+                psi_goal = lo
+            else:
+                psi_goal = hi
+            if not (lo - 1e-9 <= psi0 <= hi + 1e-9):
+                raise ValueError(f"task {task.name!r}: initial psi {psi0:.4f} rad is outside the "
+                                 f"roll range [{lo:.4f}, {hi:.4f}] of vertex {vertex}")
+            self.roll = {"vertex": vertex, "s": s_pin, "psi0": psi0, "psi_goal": psi_goal,
+                         "lo": lo, "hi": hi, "P": surf.point(s_pin),
+                         "v_B": obj.vertex(vertex), "land_edge": j}
+            # after the roll edge j lies flush; its start vertex position along the surface
+            if j == vertex % obj.n_vertices:
+                s_edge = s_pin
+            else:
+                s_edge = s_pin - obj.edge_length(j)
+            self.geom["g2"] = {"edge": j, "s": s_edge, **edge_contact(obj, surf, j, s_edge)}
+        else:
+            self.roll = None
+        if first_grasp is not None:
+            self.geom["g1"] = first_grasp
+        for key in self.contact_phases:
+            if key.startswith("g") and key not in self.geom:
+                raise ValueError(f"task {task.name!r}: phase {key} has no grasp contact")
+        for key, g in self.geom.items():
+            lo = g["s"]
+            hi = g["s"] + g["length"]
+            if lo < -1e-9 or hi > surf.length + 1e-9:
+                raise ValueError(f"task {task.name!r}: in phase {key} edge {g['edge']} spans "
+                                 f"s in [{lo:.3f}, {hi:.3f}] m, off surface {surf.name!r} "
+                                 f"(length {surf.length:.3f} m)")
+        # goal
+        self.catch = None
+        if self.has_flight:
+            goal = task.goal
+            if isinstance(goal, CatchGoal):
+                cs = arm.surface(goal.surface)
+                c_L, phi_L = pose_on_surface(cs, obj.vertex(goal.vertex), goal.s, goal.psi)
+                cth, sth = np.cos(goal.theta), np.sin(goal.theta)
+                R = np.array([[cth, -sth], [sth, cth]])
+                self.catch = {"theta": goal.theta, "surface": cs, "x": R @ c_L,
+                              "phi": goal.theta + phi_L, "vertex": goal.vertex}
+                self.goal_values = {"x": self.catch["x"][0], "y": self.catch["x"][1],
+                                    "phi": self.catch["phi"]}
+            elif isinstance(goal, StateGoal):
+                self.goal_values = dict(goal.values)
+            else:
+                raise ValueError(f"task {task.name!r}: a flight phase needs a goal "
+                                 f"(goal.catch or goal.state)")
+
+    # ------------------------------------------------------------------- design vector
+    def duration_bounds(self, key):
+        d = dict(self.task.durations)
+        return d.get(key, DEFAULT_DURATIONS[key])
+
+    def unpack(self, z):
+        z = np.asarray(z, dtype=float)
+        knots = z[: self.K]
+        dur = {k: z[self.i_dur[k]] for k in self.phase_keys}
+        mu = z[self.i_mu] if self.mu_free else self.task.mu_fixed
+        return knots, dur, mu
+
+    def bounds(self):
+        lo_t, hi_t = self.theta_limits()
+        b = [(lo_t - 1.0, hi_t + 1.0)] * self.K
+        b += [self.duration_bounds(k) for k in self.phase_keys]
+        if self.mu_free:
+            b.append((0.0, self.task.mu_max))
+        return b
+
+    def theta_limits(self):
+        return self.task.theta_limits or self.arm.theta_limits
+
+    # ----------------------------------------------------------------- shared iterate
+    def _arm_samples(self, knots, T, t, dt_dz, dT_dz):
+        """theta, dtheta, ddtheta (3, m) at times t and their total derivatives (3, m, n)."""
+        B = self.spline.bases(t, T, (0, 1, 2, 3))
+        vals = np.stack([Bk @ knots for Bk in B])  # (4, m)
+        u = vals[:3]
+        dT = self.spline.duration_derivative(vals, t, T)  # (3, m)
+        du = np.zeros((3, len(t), self.n))
+        for k in range(3):
+            du[k, :, : self.K] = B[k]
+        du += vals[1:][:, :, None] * dt_dz[None] + dT[:, :, None] * dT_dz[None, None, :]
+        return u, du
+
+    def _times(self, key, fractions, dur):
+        """Sample times in phase ``key`` at the given fractions of it, with d t/dz."""
+        start = 0.0
+        dt_dz = np.zeros((len(fractions), self.n))
+        for k in self.contact_phases:
+            if k == key:
+                break
+            start += dur[k]
+            dt_dz[:, self.i_dur[k]] = 1.0
+        dt_dz[:, self.i_dur[key]] = fractions
+        return start + fractions * dur[key], dt_dz
+
+    def iterate(self, z):
+        """All shared quantities at z (memoised)."""
+        cache_key = np.asarray(z, dtype=float).tobytes()
+        if cache_key == self._cache_key:
+            return self._cache
+        self.n_evaluations += 1
+        knots, dur, mu = self.unpack(z)
+        T = sum(dur[k] for k in self.contact_phases)
+        dT_dz = np.zeros(self.n)
+        for k in self.contact_phases:
+            dT_dz[self.i_dur[k]] = 1.0
+        it = {"z": np.asarray(z, dtype=float), "knots": knots, "dur": dur, "mu": mu, "T": T,
+              "dT_dz": dT_dz, "phase": {}}
+        frac = np.linspace(0.0, 1.0, self.p)
+        for key in self.contact_phases:
+            if key == "roll":
+                sub = int(self.opts["roll_substeps"])
+                N = (self.p - 1) * sub
+                half = np.linspace(0.0, 1.0, 2 * N + 1)
+                t, dt_dz = self._times(key, half, dur)
+                u, du = self._arm_samples(knots, T, t, dt_dz, dT_dz)
+                from .roll import RollGeometry, integrate_roll
+                geom = RollGeometry(P=self.roll["P"], beta=self.surface.angle,
+                                    vertex_B=self.roll["v_B"], rho=self.obj.rho,
+                                    mass=self.obj.mass, tangent=self.surface.tangent,
+                                    normal=self.surface.normal)
+                h = dur[key] / N
+                dh = np.zeros(self.n)
+                dh[self.i_dur[key]] = 1.0 / N
+                y, dy = integrate_roll(geom, u.T, h, (self.roll["psi0"], 0.0),
+                                       np.moveaxis(du, 0, 1), dh, np.zeros((2, self.n)))
+                st = 2 * sub
+                it["phase"][key] = {"t": t[::st], "u": u[:, ::st], "du": du[:, ::st],
+                                    "psi": y[::sub, 0], "dpsi": y[::sub, 1],
+                                    "dpsi_dz": dy[::sub, 0], "ddpsi_dz": dy[::sub, 1],
+                                    "geom": geom}
+            else:
+                t, dt_dz = self._times(key, frac, dur)
+                u, du = self._arm_samples(knots, T, t, dt_dz, dT_dz)
+                it["phase"][key] = {"t": t, "u": u, "du": du}
+        # arm state at t = 0 and at T (with derivatives)
+        for name, tt, frac_T in (("start", 0.0, 0.0), ("end", T, 1.0)):
+            dt_dz = (dT_dz * frac_T)[None]
+            B = self.spline.bases(np.array([tt]), T, (0, 1, 2, 3))
+            vals = np.stack([Bk @ knots for Bk in B])
+            dTd = self.spline.duration_derivative(vals, np.array([tt]), T)
+            du = np.zeros((3, self.n))
+            for k in range(3):
+                du[k, : self.K] = B[k][0]
+            du += vals[1:, 0][:, None] * dt_dz + dTd[:, 0][:, None] * dT_dz[None]
+            it[name] = (vals[:3, 0], du)
+        self._cache_key, self._cache = cache_key, it
+        return it
+
+    # ---------------------------------------------------------------- block machinery
+    def _add(self, block: Block, fun):
+        self.blocks.append(block)
+        self._block_funs.append(fun)
+        return block
+
+    def _mu_grad(self, it, d_mu):
+        """Scatter a derivative w.r.t. mu into the z Jacobian rows."""
+        J = np.zeros((len(d_mu), self.n))
+        if self.mu_free:
+            J[:, self.i_mu] = d_mu
+        return J
+
+    # per-sample mechanics, complex-safe -------------------------------------------------
+    def _obstacle_terms(self, th, VL):
+        """Scaled heights of the object's vertices (link-frame coordinates VL, a list of
+        (x, y) pairs) above every task obstacle they are over; 1 where not over one."""
+        out = []
+        ct, st = np.cos(th), np.sin(th)
+        scale = self.opts["clearance_scale"]
+        for ob in self.task.obstacles:
+            a, b = np.asarray(ob.start, float), np.asarray(ob.end, float)
+            L = float(np.hypot(*(b - a)))
+            tx, ty = (b - a) / L
+            nx, ny = -ty, tx
+            for vx, vy in VL:
+                wx, wy = ct * vx - st * vy - a[0], st * vx + ct * vy - a[1]
+                along = wx * tx + wy * ty
+                height = wx * nx + wy * ny
+                over = (along.real >= 0) & (along.real <= L) & (height.real > -ob.thickness)
+                out.append(np.where(over, height / scale, 1.0 + 0.0 * height))
+        return out
+
+    def _grasp_sample(self, g):
+        obj, arm, opts = self.obj, self.arm, self.opts
+        m, I = obj.mass, obj.inertia
+        c = g["c_L"]
+        q1, L = g["q1"], g["length"]
+        t_s, n_s = self.surface.tangent, self.surface.normal
+        tau_lim = opts["torque_fraction"] * arm.motor.peak_torque - arm.motor.coulomb
+        mg = m * GRAVITY
+        cp, sp = np.cos(g["phi_L"]), np.sin(g["phi_L"])
+        VL = [(c[0] + cp * v[0] - sp * v[1], c[1] + sp * v[0] + cp * v[1])
+              for v in obj.vertices]
+
+        def fun(th, dth, ddth, mu):
+            st, ct = np.sin(th), np.cos(th)
+            # CM acceleration minus gravity, link axes
+            ax = -ddth * c[1] - dth ** 2 * c[0] + GRAVITY * st
+            ay = ddth * c[0] - dth ** 2 * c[1] + GRAVITY * ct
+            Fx, Fy = m * ax, m * ay
+            Ft = Fx * t_s[0] + Fy * t_s[1]
+            Fn = Fx * n_s[0] + Fy * n_s[1]
+            Ia = I * ddth
+            f2n = (Ia - (q1[0] * Fn - q1[1] * Ft)) / L
+            f1n = Fn - f2n
+            tau = arm.inertia * ddth + arm.motor.viscous * dth + (c[0] * Fy - c[1] * Fx) + Ia
+            e = opts["cone_margin"]
+            return np.stack([f1n / mg - e, f2n / mg - e, (mu * Fn - Ft) / mg - e,
+                             (mu * Fn + Ft) / mg - e,
+                             (tau_lim - tau) / arm.motor.peak_torque,
+                             (tau_lim + tau) / arm.motor.peak_torque]
+                            + self._obstacle_terms(th, [(x + 0.0 * th, y + 0.0 * th)
+                                                        for x, y in VL]))
+        return fun
+
+    def _roll_sample(self):
+        obj, arm, opts = self.obj, self.arm, self.opts
+        m, rho = obj.mass, obj.rho
+        P, v = self.roll["P"], self.roll["v_B"]
+        beta = self.surface.angle
+        D = rho ** 2 + float(v @ v)
+        t_s, n_s = self.surface.tangent, self.surface.normal
+        tau_lim = opts["torque_fraction"] * arm.motor.peak_torque - arm.motor.coulomb
+        lo, hi = self.roll["lo"], self.roll["hi"]
+        mg = m * GRAVITY
+
+        def fun(th, dth, ddth, psi, dpsi, mu):
+            cb, sb = np.cos(beta + psi), np.sin(beta + psi)
+            rx = cb * v[0] - sb * v[1]
+            ry = sb * v[0] + cb * v[1]
+            st, ct = np.sin(th), np.cos(th)
+            ax = -ddth * P[1] - dth ** 2 * P[0] + GRAVITY * st
+            ay = ddth * P[0] - dth ** 2 * P[1] + GRAVITY * ct
+            alpha = (rx * ay - ry * ax) / D
+            w2 = (dth + dpsi) ** 2
+            Fx = m * (ax + alpha * ry + w2 * rx)
+            Fy = m * (ay - alpha * rx + w2 * ry)
+            Ft = Fx * t_s[0] + Fy * t_s[1]
+            Fn = Fx * n_s[0] + Fy * n_s[1]
+            cx, cy = P[0] - rx, P[1] - ry
+            tau = (arm.inertia * ddth + arm.motor.viscous * dth + (cx * Fy - cy * Fx)
+                   + m * rho ** 2 * alpha)
+            VL = [(cx + cb * vk[0] - sb * vk[1], cy + sb * vk[0] + cb * vk[1])
+                  for vk in obj.vertices]
+            e = opts["cone_margin"]
+            return np.stack([(mu * Fn - Ft) / mg - e, (mu * Fn + Ft) / mg - e,
+                             (tau_lim - tau) / arm.motor.peak_torque,
+                             (tau_lim + tau) / arm.motor.peak_torque,
+                             psi - lo, hi - psi] + self._obstacle_terms(th, VL))
+        return fun
+
+    # ------------------------------------------------------------------ add_* blocks
+    def add_initial_state(self):
+        task = self.task
+
+        def fun(it):
+            (u, du) = it["start"]
+            vals = np.array([u[0] - task.initial_theta, u[1] - task.initial_dtheta])
+            return vals, du[:2]
+        return self._add(Block("initial_state", "eq", 2, "rad, rad/s"), fun)
+
+    def add_end_state(self):
+        lo_hi = self.task.theta_end
+
+        def fun_rest(it):
+            (u, du) = it["end"]
+            return np.array([u[1], u[2] / 10.0]), np.stack([du[1], du[2] / 10.0])
+        blocks = [self._add(Block("end_at_rest", "eq", 2, "rad/s, 10 rad/s^2"), fun_rest)]
+        if lo_hi is not None:
+            def fun_end(it):
+                (u, du) = it["end"]
+                return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), np.stack([du[0], -du[0]])
+            blocks.append(self._add(Block("end_angle", "ineq", 2, "rad"), fun_end))
+        return blocks
+
+    def add_joint_limits(self, key):
+        lo, hi = self.theta_limits()
+        vmax = self.opts["speed_fraction"] * self.arm.motor.max_speed
+
+        def fun(it):
+            ph = it["phase"][key]
+            u, du = ph["u"], ph["du"]
+            vals = np.concatenate([u[0] - lo, hi - u[0], (vmax - u[1]) / vmax,
+                                   (vmax + u[1]) / vmax])
+            jac = np.concatenate([du[0], -du[0], -du[1] / vmax, du[1] / vmax])
+            return vals, jac
+        return self._add(Block(f"joint_limits[{key}]", "ineq", 4 * self.p,
+                               "rad; fraction of speed limit", key), fun)
+
+    def add_grasp(self, key):
+        g = self.geom[key]
+        sample = self._grasp_sample(g)
+
+        def fun(it):
+            ph = it["phase"][key]
+            u, du = ph["u"], ph["du"]
+            mu = np.full(u.shape[1], float(it["mu"]))
+            vals, parts = complex_step(sample, [u[0], u[1], u[2], mu])  # (6, p), (6, p, 4)
+            jac = np.einsum("mpk,kpn->mpn", parts[..., :3], du)
+            if self.mu_free:
+                jac[..., self.i_mu] += parts[..., 3]
+            return vals.reshape(-1), jac.reshape(-1, self.n)
+        n_obs = len(self.task.obstacles) * self.obj.n_vertices
+        return self._add(Block(f"grasp[{key}]", "ineq", (6 + n_obs) * self.p,
+                               "m g (cone: f1n, f2n, mu Fn -+ Ft); peak torque", key), fun)
+
+    def add_roll(self):
+        sample = self._roll_sample()
+        psi_goal = self.roll["psi_goal"]
+
+        def fun(it):
+            ph = it["phase"]["roll"]
+            u, du = ph["u"], ph["du"]
+            mu = np.full(u.shape[1], float(it["mu"]))
+            vals, parts = complex_step(sample, [u[0], u[1], u[2], ph["psi"], ph["dpsi"], mu])
+            jac = np.einsum("mpk,kpn->mpn", parts[..., :3], du)
+            jac += parts[..., 3:4] * ph["dpsi_dz"][None] + parts[..., 4:5] * ph["ddpsi_dz"][None]
+            if self.mu_free:
+                jac[..., self.i_mu] += parts[..., 5]
+            # cone and torque at every sample; psi bounds at interior samples only
+            keep = np.ones(vals.shape, dtype=bool)
+            keep[4:6, 0] = False
+            keep[4:6, -1] = False
+            return vals[keep], jac[keep]
+        n_obs = len(self.task.obstacles) * self.obj.n_vertices
+        ineq = self._add(Block("roll", "ineq", (6 + n_obs) * self.p - 4,
+                               "m g (cone); peak torque; rad (psi bounds)", "roll"), fun)
+
+        if "g2" not in self.contact_phases:  # a rolling throw releases mid-roll
+            return (ineq,)
+
+        def fun_done(it):
+            ph = it["phase"]["roll"]
+            return np.array([ph["psi"][-1] - psi_goal]), ph["dpsi_dz"][-1][None]
+        eq = self._add(Block("roll_completed", "eq", 1, "rad", "roll"), fun_done)
+        return ineq, eq
+
+    # flight ------------------------------------------------------------------------------
+    def _release_fun(self):
+        """Complex-safe map (theta, dtheta, psi, dpsi, t_f) -> flight block values."""
+        obj, arm, opts = self.obj, self.arm, self.opts
+        last = self.contact_phases[-1]
+        if last == "roll":
+            P, v, beta = self.roll["P"], self.roll["v_B"], self.surface.angle
+        else:
+            g = self.geom[last]
+            c, phi_L = g["c_L"], g["phi_L"]
+        goal = self.goal_values
+        A = opts["brake_fraction"] * arm.motor.peak_torque / arm.inertia
+        pscale = opts["position_scale"]
+        catch = self.catch
+        nclear = self.p - 2
+        fr = np.linspace(0.0, 1.0, self.p)[1:-1]
+        verts = obj.vertices
+        surfaces = list(arm.surfaces)
+
+        def fun(th, dth, psi, dpsi, tf):
+            ct, st = np.cos(th), np.sin(th)
+            if last == "roll":
+                cb, sb = np.cos(beta + psi), np.sin(beta + psi)
+                rx = cb * v[0] - sb * v[1]
+                ry = sb * v[0] + cb * v[1]
+                cxL, cyL = P[0] - rx, P[1] - ry
+                w = dth + dpsi
+                # world: x = R(P - r); v = dth perp(R P) - w perp(R r)
+                PxW, PyW = ct * P[0] - st * P[1], st * P[0] + ct * P[1]
+                rxW, ryW = ct * rx - st * ry, st * rx + ct * ry
+                x0, y0 = PxW - rxW, PyW - ryW
+                vx0 = -dth * PyW + w * ryW
+                vy0 = dth * PxW - w * rxW
+                phi0 = th + beta + psi
+            else:
+                x0, y0 = ct * c[0] - st * c[1], st * c[0] + ct * c[1]
+                vx0, vy0 = -dth * y0, dth * x0
+                w = dth + 0.0 * psi
+                phi0 = th + phi_L
+            xf = x0 + vx0 * tf
+            yf = y0 + vy0 * tf - 0.5 * GRAVITY * tf ** 2
+            phif = phi0 + w * tf
+            state = {"x": xf, "y": yf, "phi": phif, "dx": vx0, "dy": vy0 - GRAVITY * tf,
+                     "dphi": w}
+            scales = {"x": pscale, "y": pscale, "phi": 1.0, "dx": 1.0, "dy": 1.0, "dphi": 1.0}
+            out = [(state[k] - goal[k]) / scales[k] for k in ("x", "y", "phi", "dx", "dy",
+                                                              "dphi") if k in goal]
+            if catch is not None:
+                thc = catch["theta"]
+                # time-optimal bang-bang from (th, dth) to rest at thc; first arc must brake
+                stop = dth * dth / (2 * A) * np.sign(dth.real)
+                d = thc - th
+                s = np.where((d - stop).real >= 0, 1.0, -1.0)
+                q = s * A * d + 0.5 * dth ** 2
+                vp = s * np.sqrt(q)
+                tbb = (2 * vp - dth) / (s * A)
+                out.append((tf - tbb - opts["catch_margin"]) / 0.1)
+                out.append(np.sign(dth.real) * (th + stop - thc))  # braking first: rad
+                # clearance: every vertex stays on the outer side of every arm surface it
+                # is over, at flight samples, with the arm on its bang-bang path
+                t1 = (vp - dth) / (s * A)
+                th1 = th + dth * t1 + 0.5 * s * A * t1 ** 2
+                tt = tf[..., None] * fr  # (k, 1, p-2)
+                t1e, tbbe = t1[..., None], tbb[..., None]
+                the, dthe, se, vpe, th1e = (th[..., None], dth[..., None], s[..., None],
+                                            vp[..., None], th1[..., None])
+                tb = tt - t1e
+                tha = np.where((tt - t1e).real <= 0, the + dthe * tt + 0.5 * se * A * tt ** 2,
+                               np.where((tt - tbbe).real <= 0,
+                                        th1e + vpe * tb - 0.5 * se * A * tb ** 2, thc))
+                xo = x0[..., None] + vx0[..., None] * tt
+                yo = y0[..., None] + vy0[..., None] * tt - 0.5 * GRAVITY * tt ** 2
+                po = phi0[..., None] + w[..., None] * tt
+                cp, sp = np.cos(po), np.sin(po)
+                ca, sa = np.cos(tha), np.sin(tha)
+                clear = []
+                for vv in verts:
+                    vxw = xo + cp * vv[0] - sp * vv[1]
+                    vyw = yo + sp * vv[0] + cp * vv[1]
+                    lx = ca * vxw + sa * vyw
+                    ly = -sa * vxw + ca * vyw
+                    for sf in surfaces:
+                        rel_x, rel_y = lx - sf.start[0], ly - sf.start[1]
+                        along = rel_x * sf.tangent[0] + rel_y * sf.tangent[1]
+                        height = rel_x * sf.normal[0] + rel_y * sf.normal[1]
+                        over = ((along.real >= 0) & (along.real <= sf.length)
+                                & (height.real > -arm.width))
+                        clear.append(np.where(over, height / opts["clearance_scale"],
+                                              1.0 + 0.0 * height))
+                clear = np.moveaxis(np.concatenate(clear, -1), -1, 0)  # (n, k, 1)
+                return np.concatenate([np.stack(out), clear])
+            return np.stack(out)
+        n_goal = len([k for k in ("x", "y", "phi", "dx", "dy", "dphi") if k in goal])
+        n_catch = 0 if catch is None else 2 + nclear * len(verts) * len(surfaces)
+        return fun, n_goal, n_catch
+
+    def add_flight(self):
+        fun_r, n_goal, n_catch = self._release_fun()
+        last = self.contact_phases[-1]
+        i_f = self.i_dur["flight"]
+
+        def evaluate(it):
+            (u, du) = it["end"]
+            if last == "roll":
+                ph = it["phase"]["roll"]
+                psi, dpsi = ph["psi"][-1], ph["dpsi"][-1]
+                dpsi_dz, ddpsi_dz = ph["dpsi_dz"][-1], ph["ddpsi_dz"][-1]
+            else:
+                psi = dpsi = 0.0
+                dpsi_dz = ddpsi_dz = np.zeros(self.n)
+            tf = it["dur"]["flight"]
+            vals, parts = complex_step(fun_r, [np.array([u[0]]), np.array([u[1]]),
+                                               np.array([psi]), np.array([dpsi]),
+                                               np.array([tf])])
+            vals, parts = vals[:, 0], parts[:, 0]  # (m,), (m, 5)
+            dq = np.stack([du[0], du[1], dpsi_dz, ddpsi_dz, np.eye(self.n)[i_f]])
+            return vals, parts @ dq
+        self._flight_eval = evaluate
+        eq = self._add(Block("release_goal", "eq", n_goal, "position_scale m; rad; m/s",
+                             "flight"), lambda it: self._flight_part(it, 0, n_goal))
+        blocks = [eq]
+        if n_catch:
+            blocks.append(self._add(Block("catch", "ineq", n_catch,
+                                          "0.1 s (catch time); rad (brake first); "
+                                          "clearance_scale m", "flight"),
+                                    lambda it: self._flight_part(it, n_goal, n_goal + n_catch)))
+        return blocks
+
+    def _flight_part(self, it, a, b):
+        if "flight_vals" not in it:
+            it["flight_vals"] = self._flight_eval(it)
+        vals, jac = it["flight_vals"]
+        return vals[a:b], jac[a:b]
+
+    def add_defaults(self):
+        """The constraint set of paper section 5.1.2 for this task's phases."""
+        self.add_initial_state()
+        for key in self.contact_phases:
+            self.add_joint_limits(key)
+            if key == "roll":
+                self.add_roll()
+            else:
+                self.add_grasp(key)
+        if self.has_flight:
+            self.add_flight()
+        elif self.task.end_at_rest:
+            self.add_end_state()
+        if self.has_flight and self.task.theta_end is not None:
+            self.add_end_state_angle_only()
+        return self
+
+    def add_end_state_angle_only(self):
+        lo_hi = self.task.theta_end
+
+        def fun_end(it):
+            (u, du) = it["end"]
+            return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), np.stack([du[0], -du[0]])
+        return self._add(Block("end_angle", "ineq", 2, "rad"), fun_end)
+
+    # ------------------------------------------------------------------ evaluation
+    def objective(self, z):
+        it = self.iterate(z)
+        task = self.task
+        f = 0.0
+        g = np.zeros(self.n)
+        if task.objective in ("min_mu", "mix") and self.mu_free:
+            f += it["mu"]
+            g[self.i_mu] = 1.0
+        if task.objective in ("impact_velocity", "mix"):
+            if self.roll is None:
+                raise ValueError(f"task {task.name!r}: objective {task.objective!r} needs a roll")
+            ph = it["phase"]["roll"]
+            L = self.obj.edge_length(self.roll["land_edge"])
+            vs = self.opts["impact_scale"]
+            w = task.objective_weight if task.objective == "mix" else 1.0
+            v_imp = L * ph["dpsi"][-1] / vs
+            f += w * v_imp ** 2
+            g += w * 2 * v_imp * L / vs * ph["ddpsi_dz"][-1]
+        return f, g
+
+    def constraint_values(self, z, kind):
+        it = self.iterate(z)
+        key = "vals_" + kind
+        if key not in it:
+            vals, jacs = [], []
+            for block, fun in zip(self.blocks, self._block_funs):
+                if block.kind == kind:
+                    v, j = fun(it)
+                    vals.append(v)
+                    jacs.append(j)
+            it[key] = (np.concatenate(vals) if vals else np.zeros(0),
+                       np.concatenate(jacs) if jacs else np.zeros((0, self.n)))
+        return it[key]
+
+    def block_report(self, z):
+        """Worst violation per block at z: list of (block, worst) with worst >= 0."""
+        it = self.iterate(z)
+        out = []
+        for block, fun in zip(self.blocks, self._block_funs):
+            v, _ = fun(it)
+            worst = float(np.max(np.abs(v))) if block.kind == "eq" else \
+                float(max(0.0, -np.min(v))) if len(v) else 0.0
+            out.append((block, worst))
+        return out

@@ -1,0 +1,193 @@
+"""Independent re-check of a solved plan (DESIGN section 5).
+
+A plan is called feasible only when every constraint, re-sampled ``density`` (>= 4) times
+more densely than the solver saw it, holds within the tolerances below.  The check rebuilds
+every quantity from the solution with the mechanics modules themselves (kinematics, contact,
+roll, flight, motor) and a finer RK4 grid; it shares no code with the NLP's per-sample
+functions and never reads the solver's success flag.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .bspline import UniformCubicBSpline
+from .contact import grasp_margins, point_margins
+from .flight import bang_bang, bang_bang_profile, flight_state, grasp_release_state, \
+    roll_release_state
+from .kinematics import point_acceleration, point_position
+from .model import GRAVITY, perp, rot
+from .motor import inverse_dynamics, object_torque
+from .roll import RollGeometry, integrate_roll, roll_dynamics
+
+TOLERANCES = {
+    "force": 5e-3,  # contact force margins, in units of m g
+    "angle": 2e-3,  # rad: joint limits, roll bounds, roll completion, goal angle
+    "speed": 1e-3,  # fraction of the speed limit
+    "torque": 2e-3,  # fraction of the peak torque
+    "position": 2e-3,  # m: goal position
+    "velocity": 1e-2,  # m/s, rad/s: goal velocities and end at rest
+    "time": 2e-3,  # s: catch timing
+    "clearance": 2e-3,  # m
+}
+
+
+def _g_L(theta):
+    """Gravity in link axes."""
+    return np.stack([-GRAVITY * np.sin(theta), -GRAVITY * np.cos(theta)], -1)
+
+
+def obstacle_penetration(obstacles, vertices_W) -> float:
+    """Deepest penetration (m, >= 0) of world vertices (..., 2) into any obstacle segment
+    they are over (less than its thickness below it)."""
+    worst = 0.0
+    for ob in obstacles:
+        sf = ob.as_surface()
+        rel = vertices_W - sf.start
+        along = rel @ sf.tangent
+        height = rel @ sf.normal
+        over = (along >= 0) & (along <= sf.length) & (height > -ob.thickness)
+        if np.any(over):
+            worst = max(worst, float(np.max(-height[over])))
+    return worst
+
+
+def recheck(problem, z, density: int = 4) -> dict:
+    """Re-sample every constraint of ``problem`` at solution z.
+
+    Returns dict: feasible, worst (list of {constraint, violation, unit, tolerance}),
+    required_mu (the smallest mu the dense samples need), density.
+    """
+    if density < 4:
+        raise ValueError(f"density must be >= 4, got {density}")
+    task, arm, obj = problem.task, problem.arm, problem.obj
+    knots, dur, mu = problem.unpack(z)
+    mu = float(mu)
+    spline = UniformCubicBSpline(task.knots)
+    T = float(sum(dur[k] for k in problem.contact_phases))
+    m_dense = density * (task.samples - 1) + 1
+    opts = problem.opts
+    tau_lim = opts["torque_fraction"] * arm.motor.peak_torque
+    vmax = opts["speed_fraction"] * arm.motor.max_speed
+    lo_t, hi_t = problem.theta_limits()
+    checks = []  # (name, violation >= 0 means violated by that much, unit, tolerance)
+    need_mu = 0.0
+
+    def add(name, viol, unit):
+        checks.append({"constraint": name, "violation": float(max(viol, 0.0)), "unit": unit,
+                       "tolerance": TOLERANCES[unit]})
+
+    def arm_state(t):
+        return spline.evaluate(knots, T, t)
+
+    th0 = arm_state(np.array([0.0]))[:, 0]
+    add("initial_state.theta", abs(th0[0] - task.initial_theta), "angle")
+    add("initial_state.dtheta", abs(th0[1] - task.initial_dtheta) / vmax, "speed")
+
+    start = 0.0
+    surf = problem.surface
+    release = None
+    for key in problem.contact_phases:
+        d = dur[key]
+        t = start + np.linspace(0.0, d, m_dense)
+        th, dth, ddth = arm_state(t)
+        add(f"joint_limits[{key}].position", max(np.max(lo_t - th), np.max(th - hi_t)), "angle")
+        add(f"joint_limits[{key}].speed", np.max(np.abs(dth) - vmax) / vmax, "speed")
+        if key == "roll":
+            r = problem.roll
+            geom = RollGeometry.make(obj, surf, r["vertex"], r["s"])
+            N = density * (task.samples - 1)
+            th_h = start + np.linspace(0.0, d, 2 * N + 1)
+            u_half = np.stack(arm_state(th_h), -1)
+            y = integrate_roll(geom, u_half, d / N, (r["psi0"], 0.0))
+            psi, dpsi = y[:, 0], y[:, 1]
+            dyn = roll_dynamics(geom, th, dth, ddth, psi, dpsi)
+            margins = point_margins(dyn["F_S"], mu) / (obj.mass * GRAVITY)
+            add("roll.cone", -np.min(margins), "force")
+            Fn, Ft = dyn["F_S"][:, 1], dyn["F_S"][:, 0]
+            add("roll.normal_force", -np.min(Fn) / (obj.mass * GRAVITY), "force")
+            need_mu = max(need_mu, float(np.max(np.abs(Ft) / np.maximum(Fn, 1e-12))))
+            add("roll.psi_bounds", max(np.max(r["lo"] - psi[1:-1]), np.max(psi[1:-1] - r["hi"])),
+                "angle")
+            if "g2" in problem.contact_phases:
+                add("roll_completed", abs(psi[-1] - r["psi_goal"]), "angle")
+            # torque: the load of a rolling object
+            cm_L = geom.cm_L(psi)
+            F_W = np.einsum("nij,nj->ni", rot(th), dyn["F_L"])
+            tau_obj = object_torque(point_position(th, np.zeros(2)) + np.einsum(
+                "nij,nj->ni", rot(th), cm_L), F_W, obj.inertia * dyn["alpha"])
+            release = ("roll", th[-1], dth[-1], psi[-1], dpsi[-1], geom)
+            phi_W = th + geom.beta + psi
+        else:
+            g = problem.geom[key]
+            c = g["c_L"]
+            a_W = point_acceleration(th, dth, ddth, c)
+            F_W = obj.mass * (a_W - np.array([0.0, -GRAVITY]))
+            F_S = np.einsum("nji,nj->ni", rot(th + surf.angle), F_W)  # R^T F
+            margins = grasp_margins(F_S, obj.inertia * ddth, g["q1"], g["length"], mu)
+            add(f"grasp[{key}].cone", -np.min(margins) / (obj.mass * GRAVITY), "force")
+            need_mu = max(need_mu, float(np.max(np.abs(F_S[:, 0])
+                                                / np.maximum(F_S[:, 1], 1e-12))))
+            tau_obj = object_torque(point_position(th, c), F_W, obj.inertia * ddth)
+            release = ("grasp", th[-1], dth[-1], g)
+            cm_L = np.tile(c, (len(th), 1))
+            phi_W = th + g["phi_L"]
+        if task.obstacles:
+            x_W = np.einsum("nij,nj->ni", rot(th), cm_L)
+            V = np.einsum("nij,vj->nvi", rot(phi_W), obj.vertices) + x_W[:, None, :]
+            add(f"obstacles[{key}]", obstacle_penetration(task.obstacles, V), "clearance")
+        tau = inverse_dynamics(arm, dth, ddth, tau_obj, coulomb_sign=0.0)
+        add(f"torque[{key}]", (np.max(np.abs(tau)) + arm.motor.coulomb - tau_lim)
+            / arm.motor.peak_torque, "torque")
+        start += d
+
+    if not problem.has_flight:
+        thT = arm_state(np.array([T]))[:, 0]
+        if task.end_at_rest:
+            add("end_at_rest.dtheta", abs(thT[1]), "velocity")
+            add("end_at_rest.ddtheta", abs(thT[2]) / 10.0, "velocity")
+    if task.theta_end is not None:
+        thT = arm_state(np.array([T]))[0, 0]
+        add("end_angle", max(task.theta_end[0] - thT, thT - task.theta_end[1]), "angle")
+
+    if problem.has_flight:
+        if release[0] == "roll":
+            _, th_r, dth_r, psi_r, dpsi_r, geom = release
+            x0, v0, phi0, w0 = roll_release_state(th_r, dth_r, geom.P, geom.r_L(psi_r),
+                                                  geom.beta + psi_r, dpsi_r)
+        else:
+            _, th_r, dth_r, g = release
+            x0, v0, phi0, w0 = grasp_release_state(th_r, dth_r, g["c_L"], g["phi_L"])
+        tf = float(dur["flight"])
+        xf, vf, phif, wf = flight_state(x0, v0, phi0, w0, tf)
+        state = {"x": xf[0], "y": xf[1], "phi": phif, "dx": vf[0], "dy": vf[1], "dphi": wf}
+        for k, val in problem.goal_values.items():
+            unit = "position" if k in ("x", "y") else "angle" if k == "phi" else "velocity"
+            add(f"release_goal.{k}", abs(state[k] - val), unit)
+        if problem.catch is not None:
+            A = opts["brake_fraction"] * arm.motor.peak_torque / arm.inertia
+            t_bb, t1, a1 = bang_bang(th_r, dth_r, problem.catch["theta"], A)
+            add("catch.time", t_bb + opts["catch_margin"] - tf, "time")
+            if abs(dth_r) > 1e-6:
+                add("catch.brake_first", 0.0 if np.sign(a1) != np.sign(dth_r) else
+                    abs(problem.catch["theta"] - th_r), "angle")
+            ts = np.linspace(0.0, tf, m_dense)[1:-1]
+            tha, _, _ = bang_bang_profile(th_r, dth_r, problem.catch["theta"], A, ts)
+            xs, _, phis, _ = flight_state(x0, v0, phi0, w0, ts)
+            V = np.einsum("nij,vj->nvi", rot(phis), obj.vertices) + xs[:, None, :]
+            VL = np.einsum("nji,nvj->nvi", rot(tha), V)  # into link frame
+            worst = 0.0
+            for sf in arm.surfaces:
+                rel = VL - sf.start
+                along = rel @ sf.tangent
+                height = rel @ sf.normal
+                over = (along >= 0) & (along <= sf.length) & (height > -arm.width)
+                if np.any(over):
+                    worst = max(worst, float(np.max(-height[over])))
+            add("catch.clearance", worst, "clearance")
+
+    worst = sorted(checks, key=lambda c: -c["violation"] / c["tolerance"])
+    feasible = all(c["violation"] <= c["tolerance"] for c in checks)
+    return {"feasible": bool(feasible), "density": density, "required_mu": need_mu,
+            "worst": worst[:5], "violations": [c for c in checks
+                                               if c["violation"] > c["tolerance"]],
+            "tolerances": dict(TOLERANCES)}
