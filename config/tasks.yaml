@@ -50,7 +50,7 @@ tasks:
       contact: {surface: palm, vertex: 3, s: 0.098, psi: 2.356194490192345}
     roll: {to_edge: 2}
     limits:
-      theta: [-1.58, 1.5]
+      theta: [-1.75, 1.5]
       durations:
         roll: [0.02, 0.6]
         g2: [0.1, 1.5]
@@ -140,4 +140,90 @@ tasks:
         roll: [0.02, 0.6]
         flight: [0.1, 1.0]
 
-sequences: {}
+  # ---- The demo sequence's primitives: one block from the table to a rolling throw -------
+  # Each starts where the one before it ends (plan_sequence checks it).  assumption: angles,
+  # positions and over-rotations chosen so that every step lands on a surface long enough.
+  # After the snatch the block lies on its long face (edge 2) on the palm from s = 0.022 m.
+  # demo_throw: tossed off the palm onto the top face, a quarter turn counter-clockwise onto
+  # its short face (edge 1), first touching with vertex 2 at s = 1.0 m.
+  demo_throw:
+    description: "demo: throw the block from the palm onto the top face (gf)"
+    object: block
+    phases: gf
+    knots: 7
+    samples: 20
+    objective: min_mu
+    mu_max: 3.0
+    initial:
+      theta: -0.7
+      dtheta: 0.0
+      contact: {surface: palm, s: 0.022, edge: 2}
+    goal:
+      catch: {theta: -0.3, surface: top, vertex: 2, s: 1.0, psi: -1.7207963267948966}
+    limits:
+      durations:
+        g1: [0.1, 1.5]
+        flight: [0.1, 1.0]
+
+  # demo_roll: standing on its short face (edge 1 from s = 0.95 m), the block tips clockwise
+  # over its front corner (vertex 2) onto its long face (edge 2).
+  demo_roll:
+    description: "demo: tip the block from its short face onto its long face (grg)"
+    object: block
+    phases: grg
+    knots: 9
+    samples: 20
+    objective: min_mu
+    mu_max: 3.0
+    initial:
+      theta: 0.0
+      dtheta: 0.0
+      contact: {surface: top, s: 0.95, edge: 1}
+    roll: {to_edge: 2}
+    limits:
+      theta_end: [-0.3, 0.3]
+      durations:
+        g1: [0.1, 1.5]
+        roll: [0.05, 1.0]
+        g2: [0.1, 1.5]
+    end_at_rest: true
+
+  # demo_rolling_throw: from its long face (edge 2 from s = 1.0 m) the block rolls on its
+  # front corner (vertex 3), is released, turns half a revolution clockwise and lands on
+  # edge 0 with vertex 0 where vertex 2 was, over-rotated by 0.15 rad (psi = -2 pi + 0.15).
+  demo_rolling_throw:
+    description: "demo: rolling throw of the block, half a turn, landing in place (grf)"
+    object: block
+    phases: grf
+    knots: 9
+    samples: 20
+    objective: min_mu
+    mu_max: 3.0
+    initial:
+      theta: 0.0
+      dtheta: 0.0
+      contact: {surface: top, s: 1.0, edge: 2}
+    roll: {to_edge: 3}
+    goal:
+      catch: {theta: 0.0, surface: top, vertex: 0, s: 1.0, psi: -6.133185307179586}
+    limits:
+      durations:
+        g1: [0.1, 1.5]
+        roll: [0.02, 0.6]
+        flight: [0.1, 1.0]
+
+sequences:
+  # The composed demo (paper section 5.1: primitives "glued together" by static-equilibrium
+  # carries): one block from the table through a throw, a roll and a rolling throw.
+  demo:
+    description: snatch, carry, throw and catch, roll, rolling throw, all with the block
+    object: block
+    steps:
+      - snatch
+      - {carry: {theta: -0.7, duration: 1.0}}
+      - demo_throw
+      - {carry: {theta: 0.0, duration: 0.8}}
+      - demo_roll
+      - {carry: {theta: 0.0, duration: 0.8}}
+      - demo_rolling_throw
+

@@ -287,6 +287,42 @@ def plan_task(library: Library, task: Task, progress=None, n_random: int = 4,
     return build_plan(problem, best["z"], solver, best["check"])
 
 
+def verify_plan(library: Library, plan: Plan, density: int = 4) -> dict:
+    """Re-check a plan (e.g. one read from a file) without trusting anything it claims: the
+    task is taken from the library, the solution (knots, durations, mu) is re-checked densely
+    (:func:`dynmanip_core.recheck.recheck`), and the plan's sampled arm trajectory must be
+    the one its solution defines (so a trajectory edited after solving is rejected)."""
+    if plan.task not in library.tasks:
+        raise KeyError(f"plan task {plan.task!r} is not a task of the library (sequences are "
+                       f"verified part by part)")
+    task = library.tasks[plan.task]
+    if plan.spec.get("initial_theta") is not None:
+        task = apply_overrides(task, {"initial_theta": plan.spec["initial_theta"],
+                                      "initial_dtheta": plan.spec["initial_dtheta"]})
+    problem = ManipulationProblem(library.arm, library.objects[task.object], task)
+    problem.add_defaults()
+    if not plan.success or plan.arm is None:
+        return {"feasible": False, "violations": [{"constraint": "plan", "violation": 1.0,
+                                                   "unit": "-", "tolerance": 0.0}]}
+    z = list(plan.knots) + [plan.durations[k] for k in problem.phase_keys]
+    if problem.mu_free:
+        z.append(plan.mu)
+    z = np.asarray(z, dtype=float)
+    result = recheck(problem, z, density=density)
+    knots, dur, _ = problem.unpack(z)
+    T = float(sum(dur[k] for k in problem.contact_phases))
+    contact = plan.arm.t <= T
+    th = problem.spline.evaluate(knots, T, plan.arm.t[contact], orders=(0,))[0]
+    dev = float(np.max(np.abs(th - plan.arm.theta[contact]))) if np.any(contact) else 0.0
+    entry = {"constraint": "trajectory_matches_solution", "violation": dev, "unit": "angle",
+             "tolerance": 1e-6}
+    result["worst"] = [entry] + result["worst"]
+    if dev > 1e-6:
+        result["feasible"] = False
+        result["violations"] = [entry] + result["violations"]
+    return result
+
+
 def task_spec(task: Task) -> dict:
     def plain(x):
         if dataclasses.is_dataclass(x):

@@ -47,7 +47,7 @@ PLANNER_DEFAULTS = {
     "cone_margin": 0.01,  # m g: contact forces keep this far inside the cone at samples, so
     #                      the cone also holds between them (the re-check samples 4x denser)
     "roll_substeps": 4,  # RK4 steps of the roll per sample interval
-    "maxiter": 300,
+    "maxiter": 150,
     "ftol": 1e-10,
 }
 
@@ -79,6 +79,14 @@ def complex_step(fun, inputs, n_out_axis_first=True):
     values = out[:, 0].real
     partials = np.moveaxis(out.imag / CS_H, 1, -1)
     return values, partials
+
+
+def _cmin(arrays):
+    """Elementwise minimum by real part of complex-step arrays (the derivative follows the
+    smallest term: a piecewise-smooth min)."""
+    stack = np.stack(arrays)
+    k = np.argmin(stack.real, axis=0)
+    return np.take_along_axis(stack, k[None], axis=0)[0]
 
 
 @dataclass(frozen=True)
@@ -123,6 +131,9 @@ class ManipulationProblem:
         self.arm, self.obj, self.task = arm, obj, task
         self.opts = check_options(options)
         self.spline = UniformCubicBSpline(task.knots)
+        if int(task.samples) != task.samples or task.samples < 2:
+            raise ValueError(f"task {task.name!r}: samples must be an integer >= 2 per "
+                             f"phase, got {task.samples!r}")
         self.contact_phases, self.has_flight = parse_phases(task.phases)
         self.phase_keys = self.contact_phases + (["flight"] if self.has_flight else [])
         self.p = task.samples
@@ -137,6 +148,11 @@ class ManipulationProblem:
         self._cache = None
         self.n_evaluations = 0
         self._setup_geometry()
+        for k in self.phase_keys:
+            lo, hi = self.duration_bounds(k)
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
+                raise ValueError(f"task {task.name!r}: duration bounds of phase {k} must "
+                                 f"satisfy 0 < min <= max, got [{lo}, {hi}]")
 
     # ----------------------------------------------------------------- geometry of phases
     def _setup_geometry(self):
@@ -235,7 +251,10 @@ class ManipulationProblem:
 
     def bounds(self):
         lo_t, hi_t = self.theta_limits()
-        b = [(lo_t - 1.0, hi_t + 1.0)] * self.K
+        # A B-spline lies in the convex hull of its knots: knots within the joint limits
+        # keep the whole motion within them (position constraint of paper section 5.1.2,
+        # as bounds rather than 2p sampled rows per phase).
+        b = [(lo_t, hi_t)] * self.K
         b += [self.duration_bounds(k) for k in self.phase_keys]
         if self.mu_free:
             b.append((0.0, self.task.mu_max))
@@ -340,7 +359,7 @@ class ManipulationProblem:
     def _obstacle_terms(self, th, VL):
         """Scaled heights of the object's vertices (link-frame coordinates VL, a list of
         (x, y) pairs) above every task obstacle they are over; 1 where not over one."""
-        out = []
+        out, terms = [], []
         ct, st = np.cos(th), np.sin(th)
         scale = self.opts["clearance_scale"]
         for ob in self.task.obstacles:
@@ -353,7 +372,9 @@ class ManipulationProblem:
                 along = wx * tx + wy * ty
                 height = wx * nx + wy * ny
                 over = (along.real >= 0) & (along.real <= L) & (height.real > -ob.thickness)
-                out.append(np.where(over, height / scale, 1.0 + 0.0 * height))
+                terms.append(np.where(over, height / scale, 1.0 + 0.0 * height))
+            out.append(_cmin(terms))  # the lowest vertex over this obstacle
+            terms = []
         return out
 
     def _grasp_sample(self, g):
@@ -449,19 +470,22 @@ class ManipulationProblem:
             blocks.append(self._add(Block("end_angle", "ineq", 2, "rad"), fun_end))
         return blocks
 
-    def add_joint_limits(self, key):
-        lo, hi = self.theta_limits()
+    def add_speed_limits(self):
+        """|dtheta| <= vmax everywhere: the velocity is a quadratic B-spline whose control
+        points are d_i = (c_{i+1} - c_i) M / T, so |d_i| <= vmax bounds it (convex hull)."""
         vmax = self.opts["speed_fraction"] * self.arm.motor.max_speed
+        M, K = self.spline.n_segments, self.K
 
         def fun(it):
-            ph = it["phase"][key]
-            u, du = ph["u"], ph["du"]
-            vals = np.concatenate([u[0] - lo, hi - u[0], (vmax - u[1]) / vmax,
-                                   (vmax + u[1]) / vmax])
-            jac = np.concatenate([du[0], -du[0], -du[1] / vmax, du[1] / vmax])
-            return vals, jac
-        return self._add(Block(f"joint_limits[{key}]", "ineq", 4 * self.p,
-                               "rad; fraction of speed limit", key), fun)
+            c, T = it["knots"], it["T"]
+            d = np.diff(c) * (M / T)
+            J = np.zeros((K - 1, self.n))
+            J[:, :K] = (np.eye(K, k=1) - np.eye(K))[:-1] * (M / T)
+            J -= (d / T)[:, None] * it["dT_dz"][None, :]
+            return np.concatenate([(vmax - d) / vmax, (vmax + d) / vmax]), \
+                np.concatenate([-J / vmax, J / vmax])
+        return self._add(Block("speed_limits", "ineq", 2 * (K - 1),
+                               "fraction of the speed limit"), fun)
 
     def add_grasp(self, key):
         g = self.geom[key]
@@ -476,7 +500,7 @@ class ManipulationProblem:
             if self.mu_free:
                 jac[..., self.i_mu] += parts[..., 3]
             return vals.reshape(-1), jac.reshape(-1, self.n)
-        n_obs = len(self.task.obstacles) * self.obj.n_vertices
+        n_obs = len(self.task.obstacles)
         return self._add(Block(f"grasp[{key}]", "ineq", (6 + n_obs) * self.p,
                                "m g (cone: f1n, f2n, mu Fn -+ Ft); peak torque", key), fun)
 
@@ -498,7 +522,7 @@ class ManipulationProblem:
             keep[4:6, 0] = False
             keep[4:6, -1] = False
             return vals[keep], jac[keep]
-        n_obs = len(self.task.obstacles) * self.obj.n_vertices
+        n_obs = len(self.task.obstacles)
         ineq = self._add(Block("roll", "ineq", (6 + n_obs) * self.p - 4,
                                "m g (cone); peak torque; rad (psi bounds)", "roll"), fun)
 
@@ -600,11 +624,11 @@ class ManipulationProblem:
                                 & (height.real > -arm.width))
                         clear.append(np.where(over, height / opts["clearance_scale"],
                                               1.0 + 0.0 * height))
-                clear = np.moveaxis(np.concatenate(clear, -1), -1, 0)  # (n, k, 1)
+                clear = np.moveaxis(_cmin(clear), -1, 0)  # lowest vertex: (p - 2, k, 1)
                 return np.concatenate([np.stack(out), clear])
             return np.stack(out)
         n_goal = len([k for k in ("x", "y", "phi", "dx", "dy", "dphi") if k in goal])
-        n_catch = 0 if catch is None else 2 + nclear * len(verts) * len(surfaces)
+        n_catch = 0 if catch is None else 2 + nclear
         return fun, n_goal, n_catch
 
     def add_flight(self):
@@ -648,8 +672,8 @@ class ManipulationProblem:
     def add_defaults(self):
         """The constraint set of paper section 5.1.2 for this task's phases."""
         self.add_initial_state()
+        self.add_speed_limits()
         for key in self.contact_phases:
-            self.add_joint_limits(key)
             if key == "roll":
                 self.add_roll()
             else:

@@ -151,66 +151,62 @@ def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0
 
     # Sensitivities.  One RK4 step is linear in the perturbations (dy, du at the step's
     # three distinct times, dh):  dy+ = Phi dy + G [du0; du_half; du1] + g_h dh.  With
-    # A_i = df/dy = [[0, 1], [a_i, 0]] and B_i = df/du = [[0, 0, 0], b_i] at stage i, write
-    # dk_i = P_i dy + Q_i du + r_i dh and build P, Q, r stage by stage from
-    # dy_i = dy + c_i (dh k_{i-1} + h dk_{i-1}); then Phi = I + h/6 sum w_i P_i,
-    # G = h/6 sum w_i Q_i, g_h = sum w_i k_i / 6 + h/6 sum w_i r_i  (w = 1, 2, 2, 1).
-    # The scalar coefficients are built in the loop; the n-wide products run vectorised.
+    # A_i = df/dy = [[0, 1], [a_i, 0]] and B_i = df/du = [[0, 0, 0], b_i] at stage i, a
+    # perturbation e of stage i's slope reaches y+ as M_i e, where (backwards)
+    #     M_4 = h/6 w_4 I,   M_i = h/6 w_i I + M_{i+1} c_{i+1} h A_{i+1}   (w = 1, 2, 2, 1)
+    # so Phi = I + sum M_i A_i, G gets M_i[:, 1] b_i in stage i's slot, and
+    # g_h = sum w_i k_i / 6 + sum M_i A_i c_i k_{i-1}.  The scalar 2x2 algebra runs in the
+    # loop; the n-wide products are vectorised after it.
     n = du_half.shape[-1]
     du_half = np.asarray(du_half, dtype=float)
     dh = np.asarray(dh, dtype=float)
-    Phi = np.empty((N, 2, 2))
-    G = np.zeros((N, 2, 9))
-    gh = np.empty((N, 2))
-    zeros9 = [0.0] * 9
+    rows, ghs = [], []
+    h6 = h / 6
     for k in range(N):
         us = (U[2 * k], U[2 * k + 1], U[2 * k + 1], U[2 * k + 2])
-        # P = [[p00, p01], [p10, p11]]; Q rows q0, q1 (9 each); r = (r0, r1)
-        p00 = p01 = p10 = p11 = 0.0
-        q0, q1 = zeros9, zeros9
-        r0 = r1 = 0.0
-        ka = kb = 0.0
-        s00 = s01 = s10 = s11 = 0.0
-        sq0, sq1 = [0.0] * 9, [0.0] * 9
-        sr0 = sr1 = ska = skb = 0.0
-        for i, (c, w, slot) in enumerate(((0.0, 1.0, 0), (0.5, 2.0, 3), (0.5, 2.0, 3),
-                                          (1.0, 1.0, 6))):
-            ch = c * h
-            ka_n, kb_n, a, b = f(psi + ch * ka, dpsi + ch * kb, *us[i], partials=True)
-            # dy_i = My dy + Mu du + mh dh
-            m00, m01, m10, m11 = 1.0 + ch * p00, ch * p01, ch * p10, 1.0 + ch * p11
-            mu0 = [ch * x for x in q0]
-            mu1 = [ch * x for x in q1]
-            mh0, mh1 = c * (ka + h * r0), c * (kb + h * r1)
-            # dk_i = A_i dy_i + B_i du_i, A_i = [[0, 1], [a, 0]], B_i = [[0]*3, b]
-            p00, p01, p10, p11 = m10, m11, a * m00, a * m01
-            q0 = mu1
-            q1 = [a * x for x in mu0]
-            q1[slot] += b[0]
-            q1[slot + 1] += b[1]
-            q1[slot + 2] += b[2]
-            r0, r1 = mh1, a * mh0
-            ka, kb = ka_n, kb_n
-            s00 += w * p00
-            s01 += w * p01
-            s10 += w * p10
-            s11 += w * p11
-            for j in range(9):
-                sq0[j] += w * q0[j]
-                sq1[j] += w * q1[j]
-            sr0 += w * r0
-            sr1 += w * r1
-            ska += w * ka
-            skb += w * kb
-        h6 = h / 6
-        Phi[k] = ((1.0 + h6 * s00, h6 * s01), (h6 * s10, 1.0 + h6 * s11))
-        G[k, 0] = sq0
-        G[k, 1] = sq1
-        G[k] *= h6
-        gh[k] = (ska / 6 + h6 * sr0, skb / 6 + h6 * sr1)
-        psi += h6 * ska
-        dpsi += h6 * skb
+        ka0, kb0, a0, b0 = f(psi, dpsi, *us[0], partials=True)
+        ka1, kb1, a1, b1 = f(psi + 0.5 * h * ka0, dpsi + 0.5 * h * kb0, *us[1], partials=True)
+        ka2, kb2, a2, b2 = f(psi + 0.5 * h * ka1, dpsi + 0.5 * h * kb1, *us[2], partials=True)
+        ka3, kb3, a3, b3 = f(psi + h * ka2, dpsi + h * kb2, *us[3], partials=True)
+        # backward M_i (2x2 as m00, m01, m10, m11)
+        M3 = (h6, 0.0, 0.0, h6)
+        ch = h  # c_4 h
+        M2 = (2 * h6 + ch * a3 * M3[1], ch * M3[0], ch * a3 * M3[3], 2 * h6 + ch * M3[2])
+        ch = 0.5 * h  # c_3 h
+        M1 = (2 * h6 + ch * a2 * M2[1], ch * M2[0], ch * a2 * M2[3], 2 * h6 + ch * M2[2])
+        M0 = (h6 + ch * a1 * M1[1], ch * M1[0], ch * a1 * M1[3], h6 + ch * M1[2])
+        # Phi = I + sum M_i A_i, with (M A) = [[a m01, m00], [a m11, m10]]
+        p00 = 1.0 + a0 * M0[1] + a1 * M1[1] + a2 * M2[1] + a3 * M3[1]
+        p01 = M0[0] + M1[0] + M2[0] + M3[0]
+        p10 = a0 * M0[3] + a1 * M1[3] + a2 * M2[3] + a3 * M3[3]
+        p11 = 1.0 + M0[2] + M1[2] + M2[2] + M3[2]
+        m01, m03, m11, m13, m21, m23, m31, m33 = (M0[1], M0[3], M1[1], M1[3], M2[1], M2[3],
+                                                  M3[1], M3[3])
+        rows.append((p00, p01, p10, p11,
+                     m01 * b0[0], m01 * b0[1], m01 * b0[2],
+                     m11 * b1[0] + m21 * b2[0], m11 * b1[1] + m21 * b2[1],
+                     m11 * b1[2] + m21 * b2[2],
+                     m31 * b3[0], m31 * b3[1], m31 * b3[2],
+                     m03 * b0[0], m03 * b0[1], m03 * b0[2],
+                     m13 * b1[0] + m23 * b2[0], m13 * b1[1] + m23 * b2[1],
+                     m13 * b1[2] + m23 * b2[2],
+                     m33 * b3[0], m33 * b3[1], m33 * b3[2]))
+        # g_h: stage i's input moves by c_i k_{i-1} dh; M_i A_i v = M_i (v1, a_i v0)
+        g0 = (ka0 + 2 * ka1 + 2 * ka2 + ka3) / 6
+        g1 = (kb0 + 2 * kb1 + 2 * kb2 + kb3) / 6
+        for (M, a, c, kpa, kpb) in ((M1, a1, 0.5, ka0, kb0), (M2, a2, 0.5, ka1, kb1),
+                                    (M3, a3, 1.0, ka2, kb2)):
+            v0, v1 = c * kpb, a * c * kpa
+            g0 += M[0] * v0 + M[1] * v1
+            g1 += M[2] * v0 + M[3] * v1
+        ghs.append((g0, g1))
+        psi += h6 * (ka0 + 2 * ka1 + 2 * ka2 + ka3)
+        dpsi += h6 * (kb0 + 2 * kb1 + 2 * kb2 + kb3)
         y[k + 1] = psi, dpsi
+    rows = np.array(rows)
+    Phi = rows[:, :4].reshape(N, 2, 2)
+    G = rows[:, 4:].reshape(N, 2, 9)
+    gh = np.array(ghs)
     # du stacked per step: (N, 9, n) from half-step samples 2k, 2k+1, 2k+2
     DU = np.concatenate([du_half[0:-1:2], du_half[1::2], du_half[2::2]], axis=1)
     Gamma = np.einsum("kij,kjn->kin", G, DU) + gh[:, :, None] * dh[None, None, :]

@@ -44,8 +44,11 @@ def test_shipped_config_loads_by_default():
     lib = load_library()
     assert isinstance(lib, Library)
     assert set(lib.objects) == {"block", "frame", "cube"}
-    assert "carry" in lib.tasks
-    assert lib.sequences == {}
+    # the paper's four tasks (section 6) and the composed demo are in the shipped library
+    assert {"carry", "snatch", "throw", "roll", "rolling_throw"} <= set(lib.tasks)
+    assert "demo" in lib.sequences
+    for step in lib.sequences["demo"].steps:
+        assert not isinstance(step, str) or step in lib.tasks
     assert lib.world.mu_true > 0.0
 
 

@@ -1,0 +1,90 @@
+"""``dynmanip plan``: plan a task (or a composed sequence) and write its plan file.
+
+    dynmanip plan TASK [-o FILE] [--plot FILE] [--set KEY=VALUE ...] [--starts N]
+
+prints one progress line per start (start, iterations, mu, feasible, time) and a summary;
+writes the plan file (JSON, docs/plan-file.md) to FILE (default out/TASK.plan.json); exit
+status 0 if a feasible plan was found, 1 if not, 2 for a bad request.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from . import UsageError
+
+
+def register(subparsers):
+    p = subparsers.add_parser("plan", help="plan a task and write its plan file",
+                              description=__doc__.split("\n\n", 1)[1],
+                              formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("task", metavar="TASK", help="task or sequence name from config/tasks.yaml")
+    p.add_argument("-o", "--output", metavar="FILE", default=None,
+                   help="plan file to write (default out/TASK.plan.json)")
+    p.add_argument("--plot", metavar="FILE", default=None, help="draw the plan to a PNG")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                   help="override a task field, e.g. --set goal.theta=-0.6 (repeatable)")
+    p.add_argument("--starts", type=int, default=None, metavar="N",
+                   help="random starts in addition to the task-shaped guesses")
+    p.add_argument("--config", metavar="DIR", default=None, help="config folder")
+    p.set_defaults(func=run)
+
+
+def parse_overrides(items) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise UsageError(f"--set {item!r}: expected KEY=VALUE")
+        key, text = item.split("=", 1)
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            raise UsageError(f"--set {item!r}: {text!r} is not a number or JSON value") \
+                from None
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(f"--set {item!r}: value must be finite")
+        out[key.strip()] = value
+    return out
+
+
+def progress_line(run: dict) -> str:
+    return (f"  start {run['start']:2d} ({run['kind']:6s}) iterations {run['iterations']:4d}  "
+            f"mu {run['mu']:.4f}  feasible {'yes' if run['feasible'] else 'no ':3s}  "
+            f"{run['time']:6.2f} s")
+
+
+def run(args) -> int:
+    from .config import ConfigError, load_library
+    from .planner import plan
+    try:
+        library = load_library(args.config)
+    except (ConfigError, OSError) as exc:
+        raise UsageError(str(exc)) from None
+    overrides = parse_overrides(args.set)
+    kw = {} if args.starts is None else {"n_random": args.starts}
+    if args.starts is not None and args.starts < 0:
+        raise UsageError("--starts must be >= 0")
+    print(f"planning {args.task} ...", flush=True)
+    try:
+        result = plan(library, args.task, overrides=overrides,
+                      progress=lambda r: print(progress_line(r), flush=True), **kw)
+    except (KeyError, ValueError) as exc:
+        raise UsageError(str(exc).strip("'\"")) from None
+    out = Path(args.output or f"out/{args.task}.plan.json")
+    result.save(out)
+    s = result.solver
+    if result.success:
+        worst = result.check.get("worst") or [{}]
+        print(f"{args.task}: feasible plan, mu {result.mu:.4f}, "
+              f"{s.get('iterations', 0)} iterations, {s.get('evaluations', 0)} evaluations, "
+              f"{s.get('time', 0.0):.2f} s; re-check worst "
+              f"{worst[0].get('constraint', '-')} {worst[0].get('violation', 0.0):.2g}")
+    else:
+        print(f"{args.task}: no plan: {result.message}")
+    print(f"wrote {out}")
+    if args.plot and result.success:
+        from .plan_figure import plot_plan
+        print(f"wrote {plot_plan(result, library, args.plot)}")
+    return 0 if result.success else 1
