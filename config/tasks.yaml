@@ -62,9 +62,11 @@ tasks:
   # knots; "the goal is a catching configuration where the block is overrotated to
   # counteract its angular velocity".
   # assumption: the block starts on its long face (edge 0) 1 cm up the palm, the arm at rest
-  # at -0.7 rad (palm 0.085 rad from level); it is caught at the same arm angle, turned a
-  # quarter turn (+pi/2) onto its short face (edge 3), landing first on vertex 0 at s =
-  # 0.075 m over-rotated by 0.15 rad against its counter-clockwise spin (psi = pi/2 - 0.15).
+  # at -0.7 rad (palm 0.085 rad from level); it is caught at the same arm angle, turned about
+  # a quarter turn onto its short face (edge 3): it lands first on that face's back corner
+  # (vertex 3, s = 0.025 m), over-rotated by 0.15 rad (psi = pi/2 + 0.15), so that the moment
+  # of its falling momentum about that corner counters its counter-clockwise spin and it
+  # settles back onto edge 3 (the planner requires the turn after impact to go that way).
   throw:
     description: throw the block off the palm and catch it a quarter turn over (gf)
     object: block
@@ -78,7 +80,7 @@ tasks:
       dtheta: 0.0
       contact: {surface: palm, s: 0.01, edge: 0}
     goal:
-      catch: {theta: -0.7, surface: palm, vertex: 0, s: 0.075, psi: 1.4207963267948966}
+      catch: {theta: -0.7, surface: palm, vertex: 3, s: 0.025, psi: 1.9707963267948966}
     limits:
       durations:
         g1: [0.1, 1.5]

@@ -31,6 +31,7 @@ from .contact import edge_contact, flush_angle, pose_on_surface, roll_bounds
 from .model import GRAVITY, Arm, CatchGoal, RigidObject, StateGoal, Task
 
 CS_H = 1e-30
+SETTLE_FRACTIONS = tuple(np.linspace(0.0, 0.999, 9)[1:])  # of the way to the flush edge
 DEFAULT_DURATIONS = {"g1": (0.05, 1.5), "roll": (0.03, 1.0), "g2": (0.05, 1.5),
                      "flight": (0.08, 1.2)}
 
@@ -227,8 +228,15 @@ class ManipulationProblem:
                 c_L, phi_L = pose_on_surface(cs, obj.vertex(goal.vertex), goal.s, goal.psi)
                 cth, sth = np.cos(goal.theta), np.sin(goal.theta)
                 R = np.array([[cth, -sth], [sth, cth]])
+                lo, hi = roll_bounds(obj, goal.vertex)
+                settle = lo if abs(goal.psi - lo) <= abs(goal.psi - hi) else hi
                 self.catch = {"theta": goal.theta, "surface": cs, "x": R @ c_L,
-                              "phi": goal.theta + phi_L, "vertex": goal.vertex}
+                              "phi": goal.theta + phi_L, "vertex": goal.vertex,
+                              "n_W": R @ cs.normal, "t_W": R @ cs.tangent,
+                              "v_B": obj.vertex(goal.vertex),
+                              "turn": float(np.sign(settle - goal.psi)),
+                              "psi": goal.psi, "settle": settle,
+                              "phi_land": goal.theta + cs.angle + goal.psi}
                 self.goal_values = {"x": self.catch["x"][0], "y": self.catch["x"][1],
                                     "phi": self.catch["phi"]}
             elif isinstance(goal, StateGoal):
@@ -554,7 +562,7 @@ class ManipulationProblem:
         verts = obj.vertices
         surfaces = list(arm.surfaces)
 
-        def fun(th, dth, psi, dpsi, tf):
+        def fun(th, dth, psi, dpsi, tf, mu):
             ct, st = np.cos(th), np.sin(th)
             if last == "roll":
                 cb, sb = np.cos(beta + psi), np.sin(beta + psi)
@@ -593,6 +601,63 @@ class ManipulationProblem:
                 tbb = (2 * vp - dth) / (s * A)
                 out.append((tf - tbb - opts["catch_margin"]) / 0.1)
                 out.append(np.sign(dth.real) * (th + stop - thc))  # braking first: rad
+                # touchdown on the resting arm: a plastic impact at the landing vertex that
+                # sticks needs its impulse J = -K^-1 v_c inside the friction cone, with
+                # K = I2/m + perp(r) perp(r)^T / I; afterwards the object must turn about
+                # the vertex towards the edge it settles on (the paper's over-rotation
+                # "to counteract its angular velocity").
+                vB = catch["v_B"]
+                cf, sf_ = np.cos(phif), np.sin(phif)
+                rx = cf * vB[0] - sf_ * vB[1]
+                ry = sf_ * vB[0] + cf * vB[1]
+                vcx = state["dx"] - w * ry
+                vcy = state["dy"] + w * rx
+                m, I = obj.mass, obj.inertia
+                k11 = 1 / m + ry * ry / I
+                k12 = -rx * ry / I
+                k22 = 1 / m + rx * rx / I
+                det = k11 * k22 - k12 * k12
+                Jx = -(k22 * vcx - k12 * vcy) / det
+                Jy = -(-k12 * vcx + k11 * vcy) / det
+                nW, tW = catch["n_W"], catch["t_W"]
+                Jn = Jx * nW[0] + Jy * nW[1]
+                Jt = Jx * tW[0] + Jy * tW[1]
+                e = opts["cone_margin"]
+                out.append((mu * Jn - Jt) / m - e)  # m/s
+                out.append((mu * Jn + Jt) / m - e)
+                w_after = (I * w + m * (-rx * state["dy"] + ry * state["dx"])) \
+                    / (I + m * (rx * rx + ry * ry))
+                out.append(catch["turn"] * w_after)  # rad/s
+                # ... and the pivot on the resting arm must hold right after it: the pin
+                # force F = m (-g - alpha perp(r) + w'^2 r), alpha = r x (-g) / (rho^2 + r^2),
+                # inside the friction cone (else the object bounces off or slides)
+                alpha = (rx * GRAVITY) / (obj.rho ** 2 + rx * rx + ry * ry)
+                Fx = m * (alpha * ry + w_after ** 2 * rx)
+                Fy = m * (GRAVITY - alpha * rx + w_after ** 2 * ry)
+                Fn = Fx * nW[0] + Fy * nW[1]
+                Ft = Fx * tW[0] + Fy * tW[1]
+                mg = m * GRAVITY
+                out.append((mu * Fn - Ft) / mg - e)
+                out.append((mu * Fn + Ft) / mg - e)
+                # ... and all the way until the edge lands: on the resting arm the pivot
+                # conserves energy, 0.5 (I + m r^2) w^2 + m g y_cm = const, which gives w at
+                # each psi between touchdown and the settling angle
+                D = obj.rho ** 2 + rx * rx + ry * ry
+                yc0 = -ry
+                for frac in SETTLE_FRACTIONS:
+                    ang = catch["phi_land"] + frac * (catch["settle"] - catch["psi"])
+                    ca_, sa_ = np.cos(ang), np.sin(ang)
+                    qx = ca_ * vB[0] - sa_ * vB[1]
+                    qy = sa_ * vB[0] + ca_ * vB[1]
+                    w2 = w_after ** 2 - 2 * GRAVITY * (-qy - yc0) / D
+                    al = qx * GRAVITY / D
+                    Fx = m * (al * qy + w2 * qx)
+                    Fy = m * (GRAVITY - al * qx + w2 * qy)
+                    Fn = Fx * nW[0] + Fy * nW[1]
+                    Ft = Fx * tW[0] + Fy * tW[1]
+                    out.append((mu * Fn - Ft) / mg - e)
+                    out.append((mu * Fn + Ft) / mg - e)
+                    out.append(w2)  # rad^2/s^2: it keeps turning until the edge lands
                 # clearance: every vertex stays on the outer side of every arm surface it
                 # is over, at flight samples, with the arm on its bang-bang path
                 t1 = (vp - dth) / (s * A)
@@ -628,7 +693,7 @@ class ManipulationProblem:
                 return np.concatenate([np.stack(out), clear])
             return np.stack(out)
         n_goal = len([k for k in ("x", "y", "phi", "dx", "dy", "dphi") if k in goal])
-        n_catch = 0 if catch is None else 2 + nclear
+        n_catch = 0 if catch is None else 7 + 3 * len(SETTLE_FRACTIONS) + nclear
         return fun, n_goal, n_catch
 
     def add_flight(self):
@@ -648,9 +713,10 @@ class ManipulationProblem:
             tf = it["dur"]["flight"]
             vals, parts = complex_step(fun_r, [np.array([u[0]]), np.array([u[1]]),
                                                np.array([psi]), np.array([dpsi]),
-                                               np.array([tf])])
-            vals, parts = vals[:, 0], parts[:, 0]  # (m,), (m, 5)
-            dq = np.stack([du[0], du[1], dpsi_dz, ddpsi_dz, np.eye(self.n)[i_f]])
+                                               np.array([tf]), np.array([float(it["mu"])])])
+            vals, parts = vals[:, 0], parts[:, 0]  # (m,), (m, 6)
+            d_mu = np.eye(self.n)[self.i_mu] if self.mu_free else np.zeros(self.n)
+            dq = np.stack([du[0], du[1], dpsi_dz, ddpsi_dz, np.eye(self.n)[i_f], d_mu])
             return vals, parts @ dq
         self._flight_eval = evaluate
         eq = self._add(Block("release_goal", "eq", n_goal, "position_scale m; rad; m/s",

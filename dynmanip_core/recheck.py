@@ -184,6 +184,35 @@ def recheck(problem, z, density: int = 4) -> dict:
                 if np.any(over):
                     worst = max(worst, float(np.max(-height[over])))
             add("catch.clearance", worst, "clearance")
+            # touchdown: sticking plastic impact at the landing vertex (impulse in the cone),
+            # then turning towards the settling edge
+            r = rot(phif) @ problem.catch["v_B"]
+            v_c = vf + wf * perp(r)
+            K = np.eye(2) / obj.mass + np.outer(perp(r), perp(r)) / obj.inertia
+            J = -np.linalg.solve(K, v_c)
+            Jn, Jt = J @ problem.catch["n_W"], J @ problem.catch["t_W"]
+            add("catch.impact_cone", (abs(Jt) - mu * Jn) / obj.mass, "velocity")
+            L_c = obj.inertia * wf + obj.mass * float(np.cross(-r, vf))
+            w_after = L_c / (obj.inertia + obj.mass * r @ r)
+            add("catch.turns_to_settle", -problem.catch["turn"] * w_after, "velocity")
+            alpha = float(np.cross(r, [0.0, GRAVITY])) / (obj.rho ** 2 + r @ r)
+            F = obj.mass * (np.array([0.0, GRAVITY]) - alpha * perp(r) + w_after ** 2 * r)
+            Fn, Ft = F @ problem.catch["n_W"], F @ problem.catch["t_W"]
+            add("catch.pivot_cone", (abs(Ft) - mu * Fn) / (obj.mass * GRAVITY), "force")
+            # settling on the resting arm: pivot on the vertex until the edge lands
+            c = problem.catch
+            D = obj.rho ** 2 + r @ r
+            worst_cone, worst_w2 = 0.0, 0.0
+            for frac in np.linspace(0.0, 0.999, 4 * density + 1)[1:]:
+                q = rot(c["phi_land"] + frac * (c["settle"] - c["psi"])) @ c["v_B"]
+                w2 = w_after ** 2 - 2 * GRAVITY * (-q[1] + r[1]) / D
+                al = q[0] * GRAVITY / D
+                F = obj.mass * (np.array([0.0, GRAVITY]) - al * perp(q) + w2 * q)
+                Fn, Ft = F @ c["n_W"], F @ c["t_W"]
+                worst_cone = max(worst_cone, (abs(Ft) - mu * Fn) / (obj.mass * GRAVITY))
+                worst_w2 = max(worst_w2, -w2)
+            add("catch.settle_cone", worst_cone, "force")
+            add("catch.settle_keeps_turning", worst_w2, "velocity")
 
     worst = sorted(checks, key=lambda c: -c["violation"] / c["tolerance"])
     feasible = all(c["violation"] <= c["tolerance"] for c in checks)
