@@ -93,8 +93,16 @@ settles (grasp), so rocking cannot chatter forever.
 
 Limitations: only object vertices against arm and world surfaces are checked (not arm corners
 against object edges); contact with a second arm surface while in contact with one is not
-detected; an edge tipping about the end of the surface (a pivot at the arm's corner, not at
-an object vertex) is treated as flight; a landed object stays where it stopped.
+detected; an edge tipping about the end of a surface, or landing with its leading end beyond
+it (a pivot at the arm's corner, not at an object vertex), is released into flight with the
+vertices that touched that surface ignored by it until they are clear of it (they may pass
+through the corner); so is the rare contact with no consistent mode (Painlevé); a landed
+object stays where it stopped, even if the arm then moves through it.
+
+The arm's motion within a step is the caller's: ``step`` holds ddtheta constant, so a motion
+whose acceleration changes within a step is seen as its piecewise-constant approximation
+(:func:`simulate` uses each step's mean acceleration).  A step that would change mode more
+than ``max_events_per_step`` times raises RuntimeError (chattering: a bug to report).
 
 Example:
 
@@ -1374,7 +1382,11 @@ REPLAY_TOLERANCE = {"position": 0.01, "angle": math.radians(3.0), "speed": 1e-3,
 
 @dataclass
 class ReplayResult:
-    """How a plan fared in simulation with the true friction coefficient."""
+    """How a plan fared in simulation with the true friction coefficient.
+
+    ``reached`` judges the end state only (the goal pose, at rest in a grasp); ``failure`` is
+    the first event the plan did not foresee (see :func:`_first_unplanned`), which may happen
+    even when the object still ends on its goal; ``ok`` asks for both."""
 
     reached: bool
     position_error: float  # m, |(x, y) - goal|
@@ -1391,39 +1403,54 @@ class ReplayResult:
 
 
 def _planned_modes(plan) -> list:
-    modes = [ph.get("mode") for ph in plan.phases
+    """The plan's contact modes in order, [(mode, start time or None)], repeats merged."""
+    modes = [(ph.get("mode"), ph.get("start")) for ph in plan.phases
              if ph.get("mode") in ("grasp", "roll", "flight")]
     if not modes:
         letters = {"g": "grasp", "r": "roll", "f": "flight"}
-        modes = [letters[ch] for ch in str(plan.spec.get("phases", "")) if ch in letters]
+        modes = [(letters[ch], None) for ch in str(plan.spec.get("phases", "")) if ch in letters]
     out = []
-    for m in modes:
-        if not out or out[-1] != m:
-            out.append(m)
+    for m, t in modes:
+        if not out or out[-1][0] != m:
+            out.append((m, t))
     return out
 
 
 def _first_unplanned(events, planned, sim_result):
-    """The first event that the plan's phase sequence does not contain."""
-    idx = 0
-    catching = False
+    """The first event that the plan's phase sequence ``planned`` ([(mode, start)] or
+    [mode]) does not contain.
+
+    Slips, roll-slips and landings on world surfaces are never planned.  After the object
+    touches down where the plan has it land (a catch, or the end of a roll), it may rock
+    (roll <-> grasp about the landing edge's ends) until the next planned phase starts: the
+    planner assumes no rebound, the simulator's plastic impacts let a tall object rock and
+    settle, and whether it settles on the goal is judged by the final pose.
+    """
+    planned = [(p, None) if isinstance(p, str) else tuple(p) for p in planned]
+    idx, settling = 0, False
+
+    def next_start():
+        return planned[idx + 1][1] if idx + 1 < len(planned) else None
+
     for ev in events:
-        if ev.to_mode in ("slip", "roll-slip"):
+        if ev.to_mode in ("slip", "roll-slip", "landed"):
             return ev
-        if ev.to_mode == "landed":
-            return ev
-        if idx + 1 < len(planned) and ev.to_mode == planned[idx + 1] and not (
-                catching and ev.to_mode != "flight"):
+        nxt = planned[idx + 1][0] if idx + 1 < len(planned) else None
+        if ev.to_mode == nxt and not (settling and ev.to_mode in ("roll", "grasp")
+                                      and (next_start() is None or ev.t < next_start())):
             idx += 1
+            settling = (nxt == "grasp" and ev.from_mode in ("roll", "flight"))
             continue
-        if planned and planned[idx] == "flight" and ev.from_mode == "flight" \
-                and ev.to_mode in ("roll", "grasp"):
-            catching = True  # the catch: touchdown on the arm
+        here = planned[idx][0] if planned else None
+        if here == "flight" and ev.from_mode == "flight" and ev.to_mode in ("roll", "grasp"):
+            settling = True  # the catch: touchdown on the arm
             continue
-        if catching and ev.to_mode in ("roll", "grasp") and ev.from_mode in ("roll", "grasp"):
-            if ev.to_mode == "grasp" and idx + 1 < len(planned) and planned[idx + 1] == "grasp":
+        if here == "roll" and nxt == "grasp" and (ev.from_mode, ev.to_mode) == ("roll", "roll"):
+            settling = True  # the roll's edge landed and the object rocks onto its other end
+            continue
+        if settling and ev.from_mode in ("roll", "grasp") and ev.to_mode in ("roll", "grasp"):
+            if ev.to_mode == "grasp" and nxt == "grasp":
                 idx += 1
-                catching = False
             continue
         return ev
     final = sim_result.mode[-1]

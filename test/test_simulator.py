@@ -553,7 +553,17 @@ def _ev(t, a, b):
     (["grasp", "roll", "grasp"], [_ev(1, "grasp", "roll"), _ev(2, "roll", "grasp")],
      "grasp", None),
     (["roll", "grasp"], [_ev(1, "roll", "grasp"), _ev(1.1, "grasp", "roll"),
-                         _ev(1.2, "roll", "grasp")], "grasp", 1),  # rocks after the snatch
+                         _ev(1.2, "roll", "roll"), _ev(1.3, "roll", "grasp")],
+     "grasp", None),  # rocks after the snatch lands, and settles
+    ([("grasp", 0.0), ("roll", 1.0), ("grasp", 2.0), ("roll", 3.0)],
+     [_ev(1, "grasp", "roll"), _ev(2, "roll", "grasp"), _ev(2.1, "grasp", "roll"),
+      _ev(2.2, "roll", "grasp"), _ev(3, "grasp", "roll")], "grasp", None),  # rocks, rolls
+    ([("grasp", 0.0), ("roll", 1.0), ("grasp", 2.0)],
+     [_ev(1, "grasp", "roll"), _ev(1.5, "roll", "grasp")], "grasp", None),  # lands early
+    (["grasp", "roll", "grasp"], [_ev(1, "grasp", "roll"), _ev(2, "roll", "grasp"),
+                                  _ev(3, "grasp", "roll-slip")], "roll-slip", 2),
+    (["grasp", "roll", "grasp"], [_ev(1, "grasp", "roll"), _ev(2, "roll", "roll"),
+                                  _ev(2.1, "roll", "grasp")], "grasp", None),  # lands rocking
     (["grasp"], [_ev(1, "grasp", "slip")], "slip", 0),
     (["grasp"], [_ev(1, "grasp", "roll")], "roll", 0),  # unexpected roll
     (["grasp", "roll", "grasp"], [_ev(1, "grasp", "roll"), _ev(2, "roll", "flight")],
