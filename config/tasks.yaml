@@ -64,7 +64,7 @@ tasks:
   # assumption: the block starts on its long face (edge 0) 1 cm up the palm, the arm at rest
   # at -0.7 rad (palm 0.085 rad from level); it is caught at the same arm angle, turned about
   # a quarter turn onto its short face (edge 3): it lands first on that face's back corner
-  # (vertex 3, s = 0.025 m), over-rotated by 0.15 rad (psi = pi/2 + 0.15), so that the moment
+  # (vertex 3, s = 0.025 m), over-rotated by 0.4 rad (psi = pi/2 + 0.4), so that the moment
   # of its falling momentum about that corner counters its counter-clockwise spin and it
   # settles back onto edge 3 (the planner requires the turn after impact to go that way).
   throw:
@@ -119,8 +119,10 @@ tasks:
   # mu > 1 is needed to apply a clockwise torque through the rolling vertex.
   # assumption: the cube starts flat on the top face (edge 0 from s = 0.80 m), arm at rest at
   # 0 rad; it rolls clockwise on its front vertex (vertex 1), is released, and lands with the
-  # arm back at 0 rad, turned -pi: its old top face (edge 2) down with vertex 2 where vertex 0
-  # was, over-rotated by 0.15 rad against its clockwise spin (psi = -pi + 0.15).
+  # arm back at 0 rad, turned -pi: its old top face (edge 2) lands flat where edge 0 was
+  # (vertex 2 at s = 0.80 m, psi = -pi).  A flat landing is a plastic line impact that stops
+  # the spinning cube at once if its impulse fits the edge's friction cone; landing on a
+  # corner instead would leave it pivoting at ~10 rad/s, which no friction below 3 holds.
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube
@@ -135,7 +137,7 @@ tasks:
       contact: {surface: top, s: 0.80, edge: 0}
     roll: {to_edge: 1}
     goal:
-      catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -2.9915926535897933}
+      catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -3.141592653589793}
     limits:
       durations:
         g1: [0.1, 1.5]
@@ -146,8 +148,8 @@ tasks:
   # Each starts where the one before it ends (plan_sequence checks it).  assumption: angles,
   # positions and over-rotations chosen so that every step lands on a surface long enough.
   # After the snatch the block lies on its long face (edge 2) on the palm from s = 0.022 m.
-  # demo_throw: tossed off the palm onto the top face, a quarter turn counter-clockwise onto
-  # its short face (edge 1), first touching with vertex 2 at s = 1.0 m.
+  # demo_throw: tossed off the palm onto the top face, a quarter turn counter-clockwise, to
+  # land flat on its short face (edge 1, from s = 0.95 m).
   demo_throw:
     description: "demo: throw the block from the palm onto the top face (gf)"
     object: block
@@ -161,7 +163,7 @@ tasks:
       dtheta: 0.0
       contact: {surface: palm, s: 0.022, edge: 2}
     goal:
-      catch: {theta: -0.3, surface: top, vertex: 2, s: 1.0, psi: -1.7207963267948966}
+      catch: {theta: -0.3, surface: top, vertex: 1, s: 0.95, psi: -1.5707963267948966}
     limits:
       durations:
         g1: [0.1, 1.5]
@@ -191,8 +193,8 @@ tasks:
     end_at_rest: true
 
   # demo_rolling_throw: from its long face (edge 2 from s = 1.0 m) the block rolls on its
-  # front corner (vertex 3), is released, turns half a revolution clockwise and lands on
-  # edge 0 with vertex 0 where vertex 2 was, over-rotated by 0.15 rad (psi = -2 pi + 0.15).
+  # front corner (vertex 3), is released, turns half a revolution clockwise and lands flat
+  # on edge 0 with vertex 0 where vertex 2 was (psi = -2 pi).
   demo_rolling_throw:
     description: "demo: rolling throw of the block, half a turn, landing in place (grf)"
     object: block
@@ -207,7 +209,7 @@ tasks:
       contact: {surface: top, s: 1.0, edge: 2}
     roll: {to_edge: 3}
     goal:
-      catch: {theta: 0.0, surface: top, vertex: 0, s: 1.0, psi: -6.133185307179586}
+      catch: {theta: 0.0, surface: top, vertex: 0, s: 1.0, psi: -6.283185307179586}
     limits:
       durations:
         g1: [0.1, 1.5]

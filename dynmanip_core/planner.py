@@ -22,7 +22,7 @@ from .kinematics import point_acceleration, point_position, point_velocity
 from .model import GRAVITY, CatchGoal, Carry, Contact, Library, StateGoal, Task, rot
 from .motor import inverse_dynamics, object_torque
 from .plan import ArmTrajectory, ObjectTrajectory, Plan
-from .problem import DEFAULT_DURATIONS, ManipulationProblem
+from .problem import DEFAULT_DURATIONS, ManipulationProblem, settle_angle
 from .recheck import recheck
 from .roll import RollGeometry, integrate_roll, roll_dynamics
 
@@ -229,10 +229,35 @@ def _lookup(library: Library, name: str):
     raise KeyError(f"unknown task {name!r}; known: {', '.join(known)}")
 
 
+_CACHE: dict = {}
+_CACHE_SIZE = 32
+
+
 def plan(library: Library, name: str, overrides: dict | None = None, progress=None,
-         n_random: int = 4, options: dict | None = None) -> Plan:
-    """Plan task or sequence ``name`` of the library."""
+         n_random: int = 4, options: dict | None = None, cache: bool = True) -> Plan:
+    """Plan task or sequence ``name`` of the library.
+
+    Planning is deterministic (seeded starts), so an identical request (same task record
+    after overrides, arm, object, starts and options) returns the memoised plan of an
+    earlier call in this process (a copy of it) unless ``cache`` is False."""
     item = _lookup(library, name)
+    key = None
+    if cache:
+        key = repr((name, sorted((overrides or {}).items()), n_random,
+                    sorted((options or {}).items()), library.arm, library.objects, item,
+                    [library.tasks.get(s) for s in getattr(item, "steps", ())
+                     if isinstance(s, str)]))
+        if key in _CACHE:
+            return Plan.from_dict(_CACHE[key])
+    result = _plan_uncached(library, name, item, overrides, progress, n_random, options)
+    if cache and result.success:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = result.to_dict()
+    return result
+
+
+def _plan_uncached(library, name, item, overrides, progress, n_random, options) -> Plan:
     if isinstance(item, Task):
         return plan_task(library, apply_overrides(item, overrides), progress=progress,
                          n_random=n_random, options=options)
@@ -248,11 +273,26 @@ def plan_task(library: Library, task: Task, progress=None, n_random: int = 4,
         raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
     obj = library.objects[task.object]
     problem = ManipulationProblem(library.arm, obj, task, options).add_defaults()
+    relaxed = None
+    if problem.catch is not None and problem.opts["catch_impact"]:
+        # a catch is solved in two stages: first without its touchdown constraints (impact,
+        # pivot, settling), then the whole problem from there (a continuation: the
+        # touchdown rows are stiff and mislead SQP from a far-off guess)
+        relaxed = ManipulationProblem(library.arm, obj, task,
+                                      {**(options or {}), "catch_impact": False})
+        relaxed.add_defaults()
     t_start = time.perf_counter()
     runs = []
     best = None
     for i, (kind, z0) in enumerate(initial_guesses(problem, n_random=n_random)):
-        run = solve_start(problem, z0)
+        if relaxed is not None:
+            stage = solve_start(relaxed, z0)
+            run = solve_start(problem, stage["z"])
+            run["iterations"] += stage["iterations"]
+            run["evaluations"] += stage["evaluations"]
+            run["time"] += stage["time"]
+        else:
+            run = solve_start(problem, z0)
         chk = recheck(problem, run["z"])
         run.update(start=i, kind=kind, check=chk, feasible=chk["feasible"],
                    mu=float(problem.unpack(run["z"])[2]))
@@ -439,13 +479,11 @@ def build_plan(problem: ManipulationProblem, z, solver: dict, check: dict) -> Pl
         if problem.catch is not None:
             cg = task.goal
             cs = arm.surface(cg.surface)
-            lo, hi = roll_bounds(obj, cg.vertex)
-            psi_land = cg.psi
-            settle = lo if abs(psi_land - lo) <= abs(psi_land - hi) else hi
+            settle, side = settle_angle(obj, cg.vertex, cg.psi)
             c_L, phi_L = pose_on_surface(cs, obj.vertex(cg.vertex), cg.s, settle)
             xg = rot(cg.theta) @ c_L
-            edge = cg.vertex if settle == lo else (cg.vertex - 1) % obj.n_vertices
-            s_edge = cg.s if settle == lo else cg.s - obj.edge_length(edge)
+            edge = cg.vertex if side == "lo" else (cg.vertex - 1) % obj.n_vertices
+            s_edge = cg.s if side == "lo" else cg.s - obj.edge_length(edge)
             goal = {"pose": [float(xg[0]), float(xg[1]), float(cg.theta + phi_L)],
                     "theta": float(cg.theta),
                     "contact": {"surface": cs.name, "edge": int(edge), "s": float(s_edge)},

@@ -48,6 +48,11 @@ PLANNER_DEFAULTS = {
     "cone_margin": 0.01,  # m g: contact forces keep this far inside the cone at samples, so
     #                      the cone also holds between them (the re-check samples 4x denser)
     "roll_substeps": 4,  # RK4 steps of the roll per sample interval
+    "roll_rows_per_sample": 2,  # roll constraint rows per sample interval (its forces change
+    #                             fast); must divide roll_substeps
+    "tip_margin": 0.03,  # m g: the same for the end normal forces of a line contact, which
+    #                     no friction margin protects (their sign alone decides a tip)
+    "catch_impact": True,  # model the touchdown (impact, pivot, settling) of a catch
     "maxiter": 150,
     "ftol": 1e-10,
 }
@@ -80,6 +85,19 @@ def complex_step(fun, inputs, n_out_axis_first=True):
     values = out[:, 0].real
     partials = np.moveaxis(out.imag / CS_H, 1, -1)
     return values, partials
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def settle_angle(obj, vertex, psi):
+    """The flush angle an object standing on ``vertex`` at angle ``psi`` settles to: the
+    nearer of the vertex's roll bounds, on psi's branch (psi +- 2 pi k).  Returns (angle,
+    'lo' or 'hi')."""
+    lo, hi = roll_bounds(obj, vertex)
+    d_lo, d_hi = _wrap(psi - lo), _wrap(psi - hi)
+    return (psi - d_lo, "lo") if abs(d_lo) <= abs(d_hi) else (psi - d_hi, "hi")
 
 
 def _cmin(arrays):
@@ -138,6 +156,11 @@ class ManipulationProblem:
         self.contact_phases, self.has_flight = parse_phases(task.phases)
         self.phase_keys = self.contact_phases + (["flight"] if self.has_flight else [])
         self.p = task.samples
+        rows = int(self.opts["roll_rows_per_sample"])
+        if rows < 1 or int(self.opts["roll_substeps"]) % rows:
+            raise ValueError(f"planner option roll_rows_per_sample ({rows}) must be >= 1 and "
+                             f"divide roll_substeps ({self.opts['roll_substeps']})")
+        self.p_roll = (self.p - 1) * rows + 1  # roll constraint samples
         self.K = task.knots
         self.mu_free = task.mu_fixed is None
         self.n = self.K + len(self.phase_keys) + (1 if self.mu_free else 0)
@@ -228,15 +251,19 @@ class ManipulationProblem:
                 c_L, phi_L = pose_on_surface(cs, obj.vertex(goal.vertex), goal.s, goal.psi)
                 cth, sth = np.cos(goal.theta), np.sin(goal.theta)
                 R = np.array([[cth, -sth], [sth, cth]])
-                lo, hi = roll_bounds(obj, goal.vertex)
-                settle = lo if abs(goal.psi - lo) <= abs(goal.psi - hi) else hi
+                settle, _ = settle_angle(obj, goal.vertex, goal.psi)  # _ = 'lo' / 'hi'
                 self.catch = {"theta": goal.theta, "surface": cs, "x": R @ c_L,
                               "phi": goal.theta + phi_L, "vertex": goal.vertex,
                               "n_W": R @ cs.normal, "t_W": R @ cs.tangent,
                               "v_B": obj.vertex(goal.vertex),
                               "turn": float(np.sign(settle - goal.psi)),
                               "psi": goal.psi, "settle": settle,
-                              "phi_land": goal.theta + cs.angle + goal.psi}
+                              "phi_land": goal.theta + cs.angle + goal.psi,
+                              "flush": bool(abs(settle - goal.psi) < 1e-6)}
+                if self.catch["flush"]:  # the edge that lands flush, from the vertex side
+                    edge = goal.vertex if _ == "lo" else (goal.vertex - 1) % obj.n_vertices
+                    a_B, b_B = obj.edge(edge)
+                    self.catch["edge_B"] = (a_B, b_B)
                 self.goal_values = {"x": self.catch["x"][0], "y": self.catch["x"][1],
                                     "phi": self.catch["phi"]}
             elif isinstance(goal, StateGoal):
@@ -327,10 +354,11 @@ class ManipulationProblem:
                 dh[self.i_dur[key]] = 1.0 / N
                 y, dy = integrate_roll(geom, u.T, h, (self.roll["psi0"], 0.0),
                                        np.moveaxis(du, 0, 1), dh, np.zeros((2, self.n)))
-                st = 2 * sub
+                cs = sub // int(self.opts["roll_rows_per_sample"])
+                st = 2 * cs
                 it["phase"][key] = {"t": t[::st], "u": u[:, ::st], "du": du[:, ::st],
-                                    "psi": y[::sub, 0], "dpsi": y[::sub, 1],
-                                    "dpsi_dz": dy[::sub, 0], "ddpsi_dz": dy[::sub, 1],
+                                    "psi": y[::cs, 0], "dpsi": y[::cs, 1],
+                                    "dpsi_dz": dy[::cs, 0], "ddpsi_dz": dy[::cs, 1],
                                     "geom": geom}
             else:
                 t, dt_dz = self._times(key, frac, dur)
@@ -409,9 +437,8 @@ class ManipulationProblem:
             f2n = (Ia - (q1[0] * Fn - q1[1] * Ft)) / L
             f1n = Fn - f2n
             tau = arm.inertia * ddth + arm.motor.viscous * dth + (c[0] * Fy - c[1] * Fx) + Ia
-            e = opts["cone_margin"]
-            return np.stack([f1n / mg - e, f2n / mg - e, (mu * Fn - Ft) / mg - e,
-                             (mu * Fn + Ft) / mg - e,
+            return np.stack([f1n / mg, f2n / mg, (mu * Fn - Ft) / mg,
+                             (mu * Fn + Ft) / mg,
                              (tau_lim - tau) / arm.motor.peak_torque,
                              (tau_lim + tau) / arm.motor.peak_torque]
                             + self._obstacle_terms(th, [(x + 0.0 * th, y + 0.0 * th)
@@ -504,11 +531,22 @@ class ManipulationProblem:
             u, du = ph["u"], ph["du"]
             mu = np.full(u.shape[1], float(it["mu"]))
             vals, parts = complex_step(sample, [u[0], u[1], u[2], mu])  # (6, p), (6, p, 4)
+            vals = vals - margins
             jac = np.einsum("mpk,kpn->mpn", parts[..., :3], du)
             if self.mu_free:
                 jac[..., self.i_mu] += parts[..., 3]
             return vals.reshape(-1), jac.reshape(-1, self.n)
+        # margins inside the cone at the samples: friction rows cone_margin, end normal
+        # forces tip_margin -- except where the phase hands over to a roll (the last sample
+        # of g1 before a roll, the first of g2 after one), where an end force must reach 0
         n_obs = len(self.task.obstacles)
+        margins = np.zeros((6 + n_obs, self.p))
+        margins[2:4] = self.opts["cone_margin"]
+        margins[0:2] = self.opts["tip_margin"]
+        if key == "g1" and "roll" in self.contact_phases:
+            margins[0:2, -1] = 0.0
+        if key == "g2":
+            margins[0:2, 0] = 0.0
         return self._add(Block(f"grasp[{key}]", "ineq", (6 + n_obs) * self.p,
                                "m g (cone: f1n, f2n, mu Fn -+ Ft); peak torque", key), fun)
 
@@ -531,17 +569,59 @@ class ManipulationProblem:
             keep[4:6, -1] = False
             return vals[keep], jac[keep]
         n_obs = len(self.task.obstacles)
-        ineq = self._add(Block("roll", "ineq", (6 + n_obs) * self.p - 4,
+        ineq = self._add(Block("roll", "ineq", (6 + n_obs) * self.p_roll - 4,
                                "m g (cone); peak torque; rad (psi bounds)", "roll"), fun)
 
         if "g2" not in self.contact_phases:  # a rolling throw releases mid-roll
             return (ineq,)
 
+        # The landing edge's far vertex w strikes the arm (relative to which the object turns
+        # at dpsi about the pin P).  A plastic impact at w that sticks needs its impulse
+        # J = -K^-1 v_w inside the friction cone, K = I2/m + perp(r_w) perp(r_w)^T / I: else
+        # the landing slides (the paper leaves this impact out of its model).
+        obj, surf = self.obj, self.surface
+        j, piv = self.roll["land_edge"], self.roll["vertex"]
+        w_B = obj.vertex(j + 1) if j == piv % obj.n_vertices else obj.vertex(j)
+        v_B = self.roll["v_B"]
+        beta = surf.angle
+        m, I = obj.mass, obj.inertia
+        t_s, n_s = surf.tangent, surf.normal
+        e = self.opts["cone_margin"]
+
+        def landing(psi, dpsi, mu):
+            c, s_ = np.cos(beta + psi), np.sin(beta + psi)
+            rvx, rvy = c * v_B[0] - s_ * v_B[1], s_ * v_B[0] + c * v_B[1]  # CM -> pin
+            rwx, rwy = c * w_B[0] - s_ * w_B[1], s_ * w_B[0] + c * w_B[1]  # CM -> w
+            vx, vy = dpsi * rvy, -dpsi * rvx  # CM velocity relative to the arm: w x (c - P)
+            vwx, vwy = vx - dpsi * rwy, vy + dpsi * rwx
+            k11 = 1 / m + rwy * rwy / I
+            k12 = -rwx * rwy / I
+            k22 = 1 / m + rwx * rwx / I
+            det = k11 * k22 - k12 * k12
+            Jx = -(k22 * vwx - k12 * vwy) / det
+            Jy = -(-k12 * vwx + k11 * vwy) / det
+            Jn = Jx * n_s[0] + Jy * n_s[1]
+            Jt = Jx * t_s[0] + Jy * t_s[1]
+            return np.stack([(mu * Jn - Jt) / m - e, (mu * Jn + Jt) / m - e])
+
+        def fun_land(it):
+            ph = it["phase"]["roll"]
+            vals, parts = complex_step(landing, [np.array([ph["psi"][-1]]),
+                                                 np.array([ph["dpsi"][-1]]),
+                                                 np.array([float(it["mu"])])])
+            jac = parts[:, 0, 0:1] * ph["dpsi_dz"][-1][None] \
+                + parts[:, 0, 1:2] * ph["ddpsi_dz"][-1][None]
+            if self.mu_free:
+                jac[:, self.i_mu] += parts[:, 0, 2]
+            return vals[:, 0], jac
+        land = self._add(Block("roll_landing", "ineq", 2, "m/s (impulse / m)", "roll"),
+                         fun_land)
+
         def fun_done(it):
             ph = it["phase"]["roll"]
             return np.array([ph["psi"][-1] - psi_goal]), ph["dpsi_dz"][-1][None]
         eq = self._add(Block("roll_completed", "eq", 1, "rad", "roll"), fun_done)
-        return ineq, eq
+        return ineq, land, eq
 
     # flight ------------------------------------------------------------------------------
     def _release_fun(self):
@@ -601,63 +681,89 @@ class ManipulationProblem:
                 tbb = (2 * vp - dth) / (s * A)
                 out.append((tf - tbb - opts["catch_margin"]) / 0.1)
                 out.append(np.sign(dth.real) * (th + stop - thc))  # braking first: rad
-                # touchdown on the resting arm: a plastic impact at the landing vertex that
-                # sticks needs its impulse J = -K^-1 v_c inside the friction cone, with
-                # K = I2/m + perp(r) perp(r)^T / I; afterwards the object must turn about
-                # the vertex towards the edge it settles on (the paper's over-rotation
-                # "to counteract its angular velocity").
-                vB = catch["v_B"]
-                cf, sf_ = np.cos(phif), np.sin(phif)
-                rx = cf * vB[0] - sf_ * vB[1]
-                ry = sf_ * vB[0] + cf * vB[1]
-                vcx = state["dx"] - w * ry
-                vcy = state["dy"] + w * rx
                 m, I = obj.mass, obj.inertia
-                k11 = 1 / m + ry * ry / I
-                k12 = -rx * ry / I
-                k22 = 1 / m + rx * rx / I
-                det = k11 * k22 - k12 * k12
-                Jx = -(k22 * vcx - k12 * vcy) / det
-                Jy = -(-k12 * vcx + k11 * vcy) / det
                 nW, tW = catch["n_W"], catch["t_W"]
-                Jn = Jx * nW[0] + Jy * nW[1]
-                Jt = Jx * tW[0] + Jy * tW[1]
                 e = opts["cone_margin"]
-                out.append((mu * Jn - Jt) / m - e)  # m/s
-                out.append((mu * Jn + Jt) / m - e)
-                w_after = (I * w + m * (-rx * state["dy"] + ry * state["dx"])) \
-                    / (I + m * (rx * rx + ry * ry))
-                out.append(catch["turn"] * w_after)  # rad/s
-                # ... and the pivot on the resting arm must hold right after it: the pin
-                # force F = m (-g - alpha perp(r) + w'^2 r), alpha = r x (-g) / (rho^2 + r^2),
-                # inside the friction cone (else the object bounces off or slides)
-                alpha = (rx * GRAVITY) / (obj.rho ** 2 + rx * rx + ry * ry)
-                Fx = m * (alpha * ry + w_after ** 2 * rx)
-                Fy = m * (GRAVITY - alpha * rx + w_after ** 2 * ry)
-                Fn = Fx * nW[0] + Fy * nW[1]
-                Ft = Fx * tW[0] + Fy * tW[1]
                 mg = m * GRAVITY
-                out.append((mu * Fn - Ft) / mg - e)
-                out.append((mu * Fn + Ft) / mg - e)
-                # ... and all the way until the edge lands: on the resting arm the pivot
-                # conserves energy, 0.5 (I + m r^2) w^2 + m g y_cm = const, which gives w at
-                # each psi between touchdown and the settling angle
-                D = obj.rho ** 2 + rx * rx + ry * ry
-                yc0 = -ry
-                for frac in SETTLE_FRACTIONS:
-                    ang = catch["phi_land"] + frac * (catch["settle"] - catch["psi"])
-                    ca_, sa_ = np.cos(ang), np.sin(ang)
-                    qx = ca_ * vB[0] - sa_ * vB[1]
-                    qy = sa_ * vB[0] + ca_ * vB[1]
-                    w2 = w_after ** 2 - 2 * GRAVITY * (-qy - yc0) / D
-                    al = qx * GRAVITY / D
-                    Fx = m * (al * qy + w2 * qx)
-                    Fy = m * (GRAVITY - al * qx + w2 * qy)
+                if not opts["catch_impact"]:
+                    pass
+                elif catch["flush"]:
+                    # the edge lands flat: a plastic line impact stops the object on the
+                    # resting arm at once.  The impulse (J = -m v, angular -I w) must be in
+                    # the line contact's cone (the grasp cone with impulses for forces), and
+                    # both ends of the edge must be approaching the surface.
+                    cf, sf_ = np.cos(phif), np.sin(phif)
+                    (ax_, ay_), (bx_, by_) = catch["edge_B"]
+                    q1x, q1y = cf * ax_ - sf_ * ay_, sf_ * ax_ + cf * ay_
+                    q2x, q2y = cf * bx_ - sf_ * by_, sf_ * bx_ + cf * by_
+                    Jx, Jy = -m * state["dx"], -m * state["dy"]
+                    Jn = Jx * nW[0] + Jy * nW[1]
+                    Jt = Jx * tW[0] + Jy * tW[1]
+                    q1n = q1x * nW[0] + q1y * nW[1]
+                    q1t = q1x * tW[0] + q1y * tW[1]
+                    L = float(np.hypot(bx_ - ax_, by_ - ay_))
+                    Hang = -I * w
+                    j2n = (Hang - (q1t * Jn - q1n * Jt)) / L
+                    j1n = Jn - j2n
+                    v1n = (state["dx"] - w * q1y) * nW[0] + (state["dy"] + w * q1x) * nW[1]
+                    v2n = (state["dx"] - w * q2y) * nW[0] + (state["dy"] + w * q2x) * nW[1]
+                    out += [j1n / m - e, j2n / m - e, (mu * Jn - Jt) / m - e,
+                            (mu * Jn + Jt) / m - e, -v1n - e, -v2n - e]
+                else:
+                    # touchdown on the resting arm: a plastic impact at the landing vertex that
+                    # sticks needs its impulse J = -K^-1 v_c inside the friction cone, with
+                    # K = I2/m + perp(r) perp(r)^T / I; afterwards the object must turn about
+                    # the vertex towards the edge it settles on (the paper's over-rotation
+                    # "to counteract its angular velocity").
+                    vB = catch["v_B"]
+                    cf, sf_ = np.cos(phif), np.sin(phif)
+                    rx = cf * vB[0] - sf_ * vB[1]
+                    ry = sf_ * vB[0] + cf * vB[1]
+                    vcx = state["dx"] - w * ry
+                    vcy = state["dy"] + w * rx
+                    k11 = 1 / m + ry * ry / I
+                    k12 = -rx * ry / I
+                    k22 = 1 / m + rx * rx / I
+                    det = k11 * k22 - k12 * k12
+                    Jx = -(k22 * vcx - k12 * vcy) / det
+                    Jy = -(-k12 * vcx + k11 * vcy) / det
+                    Jn = Jx * nW[0] + Jy * nW[1]
+                    Jt = Jx * tW[0] + Jy * tW[1]
+                    out.append((mu * Jn - Jt) / m - e)  # m/s
+                    out.append((mu * Jn + Jt) / m - e)
+                    w_after = (I * w + m * (-rx * state["dy"] + ry * state["dx"])) \
+                        / (I + m * (rx * rx + ry * ry))
+                    out.append(catch["turn"] * w_after)  # rad/s
+                    # ... and the pivot on the resting arm must hold right after it: the pin
+                    # force F = m (-g - alpha perp(r) + w'^2 r), alpha = r x (-g) / (rho^2 + r^2),
+                    # inside the friction cone (else the object bounces off or slides)
+                    alpha = (rx * GRAVITY) / (obj.rho ** 2 + rx * rx + ry * ry)
+                    Fx = m * (alpha * ry + w_after ** 2 * rx)
+                    Fy = m * (GRAVITY - alpha * rx + w_after ** 2 * ry)
                     Fn = Fx * nW[0] + Fy * nW[1]
                     Ft = Fx * tW[0] + Fy * tW[1]
+                    mg = m * GRAVITY
                     out.append((mu * Fn - Ft) / mg - e)
                     out.append((mu * Fn + Ft) / mg - e)
-                    out.append(w2)  # rad^2/s^2: it keeps turning until the edge lands
+                    # ... and all the way until the edge lands: on the resting arm the pivot
+                    # conserves energy, 0.5 (I + m r^2) w^2 + m g y_cm = const, which gives w at
+                    # each psi between touchdown and the settling angle
+                    D = obj.rho ** 2 + rx * rx + ry * ry
+                    yc0 = -ry
+                    for frac in SETTLE_FRACTIONS:
+                        ang = catch["phi_land"] + frac * (catch["settle"] - catch["psi"])
+                        ca_, sa_ = np.cos(ang), np.sin(ang)
+                        qx = ca_ * vB[0] - sa_ * vB[1]
+                        qy = sa_ * vB[0] + ca_ * vB[1]
+                        w2 = w_after ** 2 - 2 * GRAVITY * (-qy - yc0) / D
+                        al = qx * GRAVITY / D
+                        Fx = m * (al * qy + w2 * qx)
+                        Fy = m * (GRAVITY - al * qx + w2 * qy)
+                        Fn = Fx * nW[0] + Fy * nW[1]
+                        Ft = Fx * tW[0] + Fy * tW[1]
+                        out.append((mu * Fn - Ft) / mg - e)
+                        out.append((mu * Fn + Ft) / mg - e)
+                        out.append(w2)  # rad^2/s^2: it keeps turning until the edge lands
                 # clearance: every vertex stays on the outer side of every arm surface it
                 # is over, at flight samples, with the arm on its bang-bang path
                 t1 = (vp - dth) / (s * A)
@@ -693,7 +799,9 @@ class ManipulationProblem:
                 return np.concatenate([np.stack(out), clear])
             return np.stack(out)
         n_goal = len([k for k in ("x", "y", "phi", "dx", "dy", "dphi") if k in goal])
-        n_catch = 0 if catch is None else 7 + 3 * len(SETTLE_FRACTIONS) + nclear
+        n_touch = 0 if catch is None or not opts["catch_impact"] else (
+            6 if catch["flush"] else 5 + 3 * len(SETTLE_FRACTIONS))
+        n_catch = 0 if catch is None else n_touch + 2 + nclear
         return fun, n_goal, n_catch
 
     def add_flight(self):

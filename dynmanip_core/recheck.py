@@ -15,12 +15,13 @@ from .contact import grasp_margins, point_margins
 from .flight import bang_bang, bang_bang_profile, flight_state, grasp_release_state, \
     roll_release_state
 from .kinematics import point_acceleration, point_position
-from .model import GRAVITY, perp, rot
+from .model import GRAVITY, cross2, perp, rot
 from .motor import inverse_dynamics, object_torque
 from .roll import RollGeometry, integrate_roll, roll_dynamics
 
 TOLERANCES = {
-    "force": 5e-3,  # contact force margins, in units of m g
+    "force": 5e-3,  # contact friction margins (mu F_n -+ F_t), in units of m g
+    "tip": 1e-6,  # end normal forces of a line contact, m g: no tip at all between samples
     "angle": 2e-3,  # rad: joint limits, roll bounds, roll completion, goal angle
     "speed": 1e-3,  # fraction of the speed limit
     "torque": 2e-3,  # fraction of the peak torque
@@ -95,9 +96,10 @@ def recheck(problem, z, density: int = 4) -> dict:
         if key == "roll":
             r = problem.roll
             geom = RollGeometry.make(obj, surf, r["vertex"], r["s"])
-            N = density * (task.samples - 1)
+            N = density * (problem.p_roll - 1)  # 4x the solver's roll rows
             th_h = start + np.linspace(0.0, d, 2 * N + 1)
             u_half = np.stack(arm_state(th_h), -1)
+            th, dth, ddth = u_half[::2].T  # at the roll's own (denser) grid
             y = integrate_roll(geom, u_half, d / N, (r["psi0"], 0.0))
             psi, dpsi = y[:, 0], y[:, 1]
             dyn = roll_dynamics(geom, th, dth, ddth, psi, dpsi)
@@ -110,6 +112,16 @@ def recheck(problem, z, density: int = 4) -> dict:
                 "angle")
             if "g2" in problem.contact_phases:
                 add("roll_completed", abs(psi[-1] - r["psi_goal"]), "angle")
+                # the landing edge's far vertex strikes: a sticking plastic impact
+                j, piv = r["land_edge"], r["vertex"]
+                w_B = obj.vertex(j + 1) if j == piv % obj.n_vertices else obj.vertex(j)
+                R = rot(geom.beta + psi[-1])
+                r_v, r_w = R @ r["v_B"], R @ w_B
+                v_w = dpsi[-1] * perp(-r_v) + dpsi[-1] * perp(r_w)
+                K = np.eye(2) / obj.mass + np.outer(perp(r_w), perp(r_w)) / obj.inertia
+                J = -np.linalg.solve(K, v_w)
+                Jn, Jt = J @ surf.normal, J @ surf.tangent
+                add("roll_landing.impact_cone", (abs(Jt) - mu * Jn) / obj.mass, "velocity")
             # torque: the load of a rolling object
             cm_L = geom.cm_L(psi)
             F_W = np.einsum("nij,nj->ni", rot(th), dyn["F_L"])
@@ -124,7 +136,19 @@ def recheck(problem, z, density: int = 4) -> dict:
             F_W = obj.mass * (a_W - np.array([0.0, -GRAVITY]))
             F_S = np.einsum("nji,nj->ni", rot(th + surf.angle), F_W)  # R^T F
             margins = grasp_margins(F_S, obj.inertia * ddth, g["q1"], g["length"], mu)
-            add(f"grasp[{key}].cone", -np.min(margins) / (obj.mass * GRAVITY), "force")
+            # no tip anywhere, except in the last solver interval before a roll begins (or
+            # the first after it lands), where an end force goes to zero by design
+            tip = margins[:, :2] / (obj.mass * GRAVITY)
+            hand = np.zeros(len(t), dtype=bool)
+            if key == "g1" and "roll" in problem.contact_phases:
+                hand[-density - 1:] = True
+            if key == "g2":
+                hand[:density + 1] = True
+            add(f"grasp[{key}].tip", -np.min(tip[~hand]), "tip")
+            if np.any(hand):
+                add(f"grasp[{key}].tip_at_handover", -np.min(tip[hand]), "tip")
+            add(f"grasp[{key}].friction", -np.min(margins[:, 2:]) / (obj.mass * GRAVITY),
+                "force")
             need_mu = max(need_mu, float(np.max(np.abs(F_S[:, 0])
                                                 / np.maximum(F_S[:, 1], 1e-12))))
             tau_obj = object_torque(point_position(th, c), F_W, obj.inertia * ddth)
@@ -184,35 +208,50 @@ def recheck(problem, z, density: int = 4) -> dict:
                 if np.any(over):
                     worst = max(worst, float(np.max(-height[over])))
             add("catch.clearance", worst, "clearance")
-            # touchdown: sticking plastic impact at the landing vertex (impulse in the cone),
-            # then turning towards the settling edge
-            r = rot(phif) @ problem.catch["v_B"]
-            v_c = vf + wf * perp(r)
-            K = np.eye(2) / obj.mass + np.outer(perp(r), perp(r)) / obj.inertia
-            J = -np.linalg.solve(K, v_c)
-            Jn, Jt = J @ problem.catch["n_W"], J @ problem.catch["t_W"]
-            add("catch.impact_cone", (abs(Jt) - mu * Jn) / obj.mass, "velocity")
-            L_c = obj.inertia * wf + obj.mass * float(np.cross(-r, vf))
-            w_after = L_c / (obj.inertia + obj.mass * r @ r)
-            add("catch.turns_to_settle", -problem.catch["turn"] * w_after, "velocity")
-            alpha = float(np.cross(r, [0.0, GRAVITY])) / (obj.rho ** 2 + r @ r)
-            F = obj.mass * (np.array([0.0, GRAVITY]) - alpha * perp(r) + w_after ** 2 * r)
-            Fn, Ft = F @ problem.catch["n_W"], F @ problem.catch["t_W"]
-            add("catch.pivot_cone", (abs(Ft) - mu * Fn) / (obj.mass * GRAVITY), "force")
-            # settling on the resting arm: pivot on the vertex until the edge lands
             c = problem.catch
-            D = obj.rho ** 2 + r @ r
-            worst_cone, worst_w2 = 0.0, 0.0
-            for frac in np.linspace(0.0, 0.999, 4 * density + 1)[1:]:
-                q = rot(c["phi_land"] + frac * (c["settle"] - c["psi"])) @ c["v_B"]
-                w2 = w_after ** 2 - 2 * GRAVITY * (-q[1] + r[1]) / D
-                al = q[0] * GRAVITY / D
-                F = obj.mass * (np.array([0.0, GRAVITY]) - al * perp(q) + w2 * q)
-                Fn, Ft = F @ c["n_W"], F @ c["t_W"]
-                worst_cone = max(worst_cone, (abs(Ft) - mu * Fn) / (obj.mass * GRAVITY))
-                worst_w2 = max(worst_w2, -w2)
-            add("catch.settle_cone", worst_cone, "force")
-            add("catch.settle_keeps_turning", worst_w2, "velocity")
+            if c["flush"]:
+                # flat landing: plastic line impact, impulse in the line contact's cone,
+                # both ends approaching
+                a_B, b_B = c["edge_B"]
+                R = rot(phif)
+                q1, q2 = R @ a_B, R @ b_B
+                J = -obj.mass * vf
+                J_S = np.array([J @ c["t_W"], J @ c["n_W"]])
+                q1_S = np.array([q1 @ c["t_W"], q1 @ c["n_W"]])
+                margins = grasp_margins(J_S, -obj.inertia * wf, q1_S, float(np.hypot(
+                    *(b_B - a_B))), mu)
+                add("catch.line_impact_cone", -np.min(margins) / obj.mass, "velocity")
+                vn = [(vf + wf * perp(q)) @ c["n_W"] for q in (q1, q2)]
+                add("catch.edge_approaches", max(vn), "velocity")
+            else:
+                # touchdown: sticking plastic impact at the landing vertex (impulse in the cone),
+                # then turning towards the settling edge
+                r = rot(phif) @ problem.catch["v_B"]
+                v_c = vf + wf * perp(r)
+                K = np.eye(2) / obj.mass + np.outer(perp(r), perp(r)) / obj.inertia
+                J = -np.linalg.solve(K, v_c)
+                Jn, Jt = J @ problem.catch["n_W"], J @ problem.catch["t_W"]
+                add("catch.impact_cone", (abs(Jt) - mu * Jn) / obj.mass, "velocity")
+                L_c = obj.inertia * wf + obj.mass * float(cross2(-r, vf))
+                w_after = L_c / (obj.inertia + obj.mass * r @ r)
+                add("catch.turns_to_settle", -problem.catch["turn"] * w_after, "velocity")
+                alpha = float(cross2(r, [0.0, GRAVITY])) / (obj.rho ** 2 + r @ r)
+                F = obj.mass * (np.array([0.0, GRAVITY]) - alpha * perp(r) + w_after ** 2 * r)
+                Fn, Ft = F @ problem.catch["n_W"], F @ problem.catch["t_W"]
+                add("catch.pivot_cone", (abs(Ft) - mu * Fn) / (obj.mass * GRAVITY), "force")
+                # settling on the resting arm: pivot on the vertex until the edge lands
+                D = obj.rho ** 2 + r @ r
+                worst_cone, worst_w2 = 0.0, 0.0
+                for frac in np.linspace(0.0, 0.999, 4 * density + 1)[1:]:
+                    q = rot(c["phi_land"] + frac * (c["settle"] - c["psi"])) @ c["v_B"]
+                    w2 = w_after ** 2 - 2 * GRAVITY * (-q[1] + r[1]) / D
+                    al = q[0] * GRAVITY / D
+                    F = obj.mass * (np.array([0.0, GRAVITY]) - al * perp(q) + w2 * q)
+                    Fn, Ft = F @ c["n_W"], F @ c["t_W"]
+                    worst_cone = max(worst_cone, (abs(Ft) - mu * Fn) / (obj.mass * GRAVITY))
+                    worst_w2 = max(worst_w2, -w2)
+                add("catch.settle_cone", worst_cone, "force")
+                add("catch.settle_keeps_turning", worst_w2, "velocity")
 
     worst = sorted(checks, key=lambda c: -c["violation"] / c["tolerance"])
     feasible = all(c["violation"] <= c["tolerance"] for c in checks)
