@@ -148,8 +148,9 @@ tasks:
   # Each starts where the one before it ends (plan_sequence checks it).  assumption: angles,
   # positions and over-rotations chosen so that every step lands on a surface long enough.
   # After the snatch the block lies on its long face (edge 2) on the palm from s = 0.022 m.
-  # demo_throw: tossed off the palm onto the top face, a quarter turn counter-clockwise, to
-  # land flat on its short face (edge 1, from s = 0.95 m).
+  # demo_throw: tossed off the palm onto the top face, about a quarter turn counter-clockwise
+  # onto its short face (edge 1, from s = 0.95 m), touching down on that face's back corner
+  # (vertex 1) over-rotated by 0.4 rad, as in the throw.
   demo_throw:
     description: "demo: throw the block from the palm onto the top face (gf)"
     object: block
@@ -163,7 +164,7 @@ tasks:
       dtheta: 0.0
       contact: {surface: palm, s: 0.022, edge: 2}
     goal:
-      catch: {theta: -0.3, surface: top, vertex: 1, s: 0.95, psi: -1.5707963267948966}
+      catch: {theta: -0.3, surface: top, vertex: 1, s: 0.95, psi: -1.1707963267948966}
     limits:
       durations:
         g1: [0.1, 1.5]
