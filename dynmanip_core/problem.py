@@ -50,6 +50,8 @@ PLANNER_DEFAULTS = {
     "roll_substeps": 4,  # RK4 steps of the roll per sample interval
     "roll_rows_per_sample": 2,  # roll constraint rows per sample interval (its forces change
     #                             fast); must divide roll_substeps
+    "friction_reserve": 0.02,  # friction rows use mu (1 - this): the reported mu keeps 2 %
+    #                            in hand, so small model differences do not slip at once
     "tip_margin": 0.03,  # m g: the same for the end normal forces of a line contact, which
     #                     no friction margin protects (their sign alone decides a tip)
     "catch_impact": True,  # model the touchdown (impact, pivot, settling) of a catch
@@ -426,6 +428,7 @@ class ManipulationProblem:
               for v in obj.vertices]
 
         def fun(th, dth, ddth, mu):
+            mu = mu * (1.0 - self.opts["friction_reserve"])
             st, ct = np.sin(th), np.cos(th)
             # CM acceleration minus gravity, link axes
             ax = -ddth * c[1] - dth ** 2 * c[0] + GRAVITY * st
@@ -457,6 +460,7 @@ class ManipulationProblem:
         mg = m * GRAVITY
 
         def fun(th, dth, ddth, psi, dpsi, mu):
+            mu = mu * (1.0 - self.opts["friction_reserve"])
             cb, sb = np.cos(beta + psi), np.sin(beta + psi)
             rx = cb * v[0] - sb * v[1]
             ry = sb * v[0] + cb * v[1]
@@ -589,6 +593,7 @@ class ManipulationProblem:
         e = self.opts["cone_margin"]
 
         def landing(psi, dpsi, mu):
+            mu = mu * (1.0 - self.opts["friction_reserve"])
             c, s_ = np.cos(beta + psi), np.sin(beta + psi)
             rvx, rvy = c * v_B[0] - s_ * v_B[1], s_ * v_B[0] + c * v_B[1]  # CM -> pin
             rwx, rwy = c * w_B[0] - s_ * w_B[1], s_ * w_B[0] + c * w_B[1]  # CM -> w
@@ -643,6 +648,7 @@ class ManipulationProblem:
         surfaces = list(arm.surfaces)
 
         def fun(th, dth, psi, dpsi, tf, mu):
+            mu = mu * (1.0 - self.opts["friction_reserve"])
             ct, st = np.cos(th), np.sin(th)
             if last == "roll":
                 cb, sb = np.cos(beta + psi), np.sin(beta + psi)

@@ -694,6 +694,7 @@ class ObjectSimulator:
             # the contact would have to pull: release (for a vanishing moment of inertia a
             # roll with F_n -> 0+ is also a solution; the release is the physical one)
             self._set_flight(why + ": released")
+            self._mask = {(S.name, k) for S, k in pts}  # it leaves from here: not an impact
             return
         cands = self._line_candidates(line) if line is not None else []
         if line is None or mode in ("roll", "roll-slip"):
@@ -715,6 +716,9 @@ class ObjectSimulator:
                 return
         if self._free_separates(pts):
             self._set_flight(why + ": released")
+            # the contact it left is where it is: do not read the first millimetre of
+            # separation (zero relative velocity, zero gap) as a new impact
+            self._mask = {(S.name, k) for S, k in pts}
             return
         self._set_flight(why + "; no consistent contact mode (Painlevé-type), released")
         self._mask = {(S.name, k) for S, k in pts}  # do not fall straight back into it

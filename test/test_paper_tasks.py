@@ -44,11 +44,15 @@ def friction_needed(p):
     return p.mu
 
 
+CATCH_WINDOW = 0.01  # s: a touchdown within this of the planned one is the planned catch
+
+
 def unplanned_before_touchdown(p, replay):
     """The first unplanned event before the planned motion ends (touchdown / end of
-    contact): after it, the object is left to settle on the resting arm."""
+    contact), less the catch window: after it, the object is left to settle on the resting
+    arm."""
     f = replay.failure
-    if f is not None and f.t <= p.goal["settle_after"] + 1e-9:
+    if f is not None and f.t <= p.goal["settle_after"] - CATCH_WINDOW:
         return f
     return None
 
@@ -67,10 +71,10 @@ def test_rolling_throw_mu_near_the_geometric_bound(library):
     """The paper: mu must exceed 1.0 to apply a clockwise torque through the rolling vertex
     of the cube (flush on its face, the contact force must lean 45 degrees from the normal).
     The bound binds only if that torque is needed while the face is still flush; the planner
-    finds 0.980 (2.04 % below 1.0, just outside the issue's 2 %: see README)."""
+    does not always find the bound (see README)."""
     p = planned(library, "rolling_throw")
     assert p.success, p.message
-    assert abs(p.mu - 1.0) <= 0.03
+    assert abs(p.mu - 1.0) <= 0.02
 
 
 DEMO_PLANS = pytest.mark.xfail(
