@@ -163,7 +163,8 @@ class Plan:
         arm = d.get("arm_trajectory")
         obj = d.get("object_trajectory")
         return cls(task=d["task"], success=d["success"], message=d["message"],
-                   mu=sol.get("mu", float("nan")), knots=sol.get("knots", []),
+                   mu=float("nan") if sol.get("mu") is None else sol["mu"],
+                   knots=sol.get("knots", []),
                    durations=sol.get("durations", {}), phases=d.get("phases", []),
                    solver=d.get("solver", {}), check=d.get("check", {}),
                    arm=ArmTrajectory.from_dict(arm) if arm else None,

@@ -142,6 +142,7 @@ def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60):
     feasible set.  Returns (z, function evaluations)."""
     lo, hi = np.array(problem.bounds(), dtype=float).T
     z0 = np.clip(z0, lo, hi)
+    hi = np.where(hi > lo, hi, lo + 1e-12)  # least_squares needs lb < ub (a fixed duration)
     # the start state is where the task is, not something to trade: weigh it heavily
     w_eq = np.concatenate([np.full(b.size, 100.0 if b.name == "initial_state" else 1.0)
                            for b in problem.blocks if b.kind == "eq"])
@@ -349,11 +350,15 @@ def verify_plan(library: Library, plan: Plan, density: int = 4) -> dict:
         z.append(plan.mu)
     z = np.asarray(z, dtype=float)
     result = recheck(problem, z, density=density)
-    knots, dur, _ = problem.unpack(z)
-    T = float(sum(dur[k] for k in problem.contact_phases))
-    contact = plan.arm.t <= T
-    th = problem.spline.evaluate(knots, T, plan.arm.t[contact], orders=(0,))[0]
-    dev = float(np.max(np.abs(th - plan.arm.theta[contact]))) if np.any(contact) else 0.0
+    # the whole sampled arm trajectory (contact phases, brake and catch, hold) must be the
+    # one the solution defines
+    rebuilt = build_plan(problem, z, {}, result).arm
+    if len(rebuilt.t) != len(plan.arm.t) or not np.allclose(rebuilt.t, plan.arm.t,
+                                                            atol=1e-9):
+        dev = float("inf")
+    else:
+        dev = float(max(np.max(np.abs(rebuilt.theta - plan.arm.theta)),
+                        np.max(np.abs(rebuilt.dtheta - plan.arm.dtheta)) * 1e-2))
     entry = {"constraint": "trajectory_matches_solution", "violation": dev, "unit": "angle",
              "tolerance": 1e-6}
     result["worst"] = [entry] + result["worst"]

@@ -1,0 +1,483 @@
+"""The trajectory executor (DESIGN sections 7 and 8): node ``executor``.
+
+Takes the latest plan from /planner/trajectory (with /planner/object_path and
+/planner/plan_info for the object's goal).  ``/executor/execute`` checks the plan against the
+motor limits and the measured arm state, then streams it: a timer sends every setpoint whose
+stamp lies within ``lookahead`` of the clock, one stamped point per message on
+/nsk_driver/command, sampled from the plan on a fixed grid of ``rate`` Hz with the plan's
+feed-forward torque (sampled one torque-loop lag ahead when ``lag_compensation`` is on).  A
+late timer costs no accuracy as long as its stall stays below the lookahead: the stamps, not
+the send times, decide when a setpoint applies.
+
+While it runs the executor compares each /joint_states sample with what it commanded at
+that sample's stamp; beyond ``tracking_error_limit`` it aborts with a safe stop (brake to rest
+within ``brake_fraction`` of the peak torque, then hold).  ``/executor/abort`` does the same on
+request; a new ``/executor/execute`` during a run pre-empts it: the arm brakes to rest and the
+new plan starts from there if its start matches the rest state (else it is refused, with
+the reason, and the arm holds).  After the plan's end the executor waits for the object to
+settle and judges the run against the goal; the result (one line of JSON) goes to the
+latched /executor/result and to /diagnostics.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry, Path
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from dynmanip_core.config import load_library
+from dynmanip_core.execution import (CommandSchedule, SettleDetector, TrackingStats,
+                                     brake_profile, check_limits, check_start, object_load,
+                                     pose_error)
+
+from . import conversions as cv
+from .queues import take_pending
+from .params import EXECUTOR, ParamCache, declare_config_dir, load_node_defaults
+
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     reliability=ReliabilityPolicy.RELIABLE)
+COMMAND_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+ACTIVE = ("running", "stopping", "settling")
+
+
+@dataclasses.dataclass
+class Run:
+    """One execution: what was asked, how it went."""
+
+    id: int
+    task: str
+    plan_stamp: int
+    t_start: float
+    t_plan_end: float
+    goal: list | None
+    state: str = "running"  # running | stopping | settling | done
+    stats: TrackingStats = dataclasses.field(default_factory=TrackingStats)
+    sent: int = 0
+    sent_late: int = 0
+    modes: list = dataclasses.field(default_factory=list)  # [t, mode, surface]
+    stop_reason: str = ""
+    settle: SettleDetector | None = None
+    deadline: float = math.inf
+    final_pose: list | None = None
+
+
+class ExecutorNode(Node):
+    """Streams plans to the drive with feed-forward; watches tracking; safe stops."""
+
+    def __init__(self, **kwargs):
+        super().__init__("executor", **kwargs)
+        self.config_dir = declare_config_dir(self)
+        self.arm = load_library(self.config_dir).arm  # nominal model
+        self.p = ParamCache(self, [s for s in EXECUTOR if s.name != "config_dir"],
+                            load_node_defaults("executor", self.config_dir),
+                            on_change=self._params_changed)
+        self.joint = self.p["joint_name"]
+        self.epoch_ns = self.get_clock().now().nanoseconds
+
+        self.plan = None  # {"traj", "stamp"}
+        self.plan_error = ""
+        self.paths = {}  # plan stamp -> path samples
+        self.infos = {}  # plan stamp -> plan_info dict
+        self.joint_state = None  # (t, theta, dtheta, effort, received_at)
+        self.odom = None
+        self.contact = None
+        self.schedule = None
+        self.next_t = None  # stamp of the next setpoint to send (None: stream idle)
+        self.run = None
+        self.runs = 0
+        self.last_result = None
+        self.rejected_plans = 0
+
+        self.command_pub = self.create_publisher(JointTrajectory, "/nsk_driver/command",
+                                                 COMMAND_QOS)
+        self.result_pub = self.create_publisher(String, "/executor/result", LATCHED)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointTrajectory, "/planner/trajectory",
+                                 self.trajectory_callback, LATCHED)
+        self.create_subscription(Path, "/planner/object_path", self.path_callback, LATCHED)
+        self.create_subscription(String, "/planner/plan_info", self.plan_info_callback, LATCHED)
+        self.joint_state_sub = self.create_subscription(JointState, "/joint_states",
+                                                        self.joint_state_callback, 50)
+        self.odom_sub = self.create_subscription(Odometry, "/object/odom", self.odom_callback,
+                                                 50)
+        self.create_subscription(String, "/object/contact", self.contact_callback, LATCHED)
+        self.create_service(Trigger, "/executor/execute", self.execute_callback)
+        self.create_service(Trigger, "/executor/abort", self.abort_callback)
+        self.stream_timer = self.create_timer(self.p["publish_period"], self.stream_callback)
+        self.diag_timer = self.create_timer(self.p["diagnostics_period"],
+                                            self.diagnostics_callback)
+        self.get_logger().info(f"executor: {self.p['rate']:.0f} Hz setpoints, lookahead "
+                               f"{self.p['lookahead'] * 1e3:.0f} ms")
+
+    def _params_changed(self, names):
+        if "publish_period" in names:
+            self.stream_timer.timer_period_ns = int(self.p["publish_period"] * 1e9)
+            self.stream_timer.reset()
+        if "diagnostics_period" in names:
+            self.diag_timer.timer_period_ns = int(self.p["diagnostics_period"] * 1e9)
+            self.diag_timer.reset()
+
+    def _now(self) -> float:
+        return (self.get_clock().now().nanoseconds - self.epoch_ns) * 1e-9
+
+    # ------------------------------------------------------------------ inputs
+    def trajectory_callback(self, msg):
+        try:
+            traj = cv.joint_trajectory_to_arm(msg, self.joint)
+        except ValueError as exc:
+            self.rejected_plans += 1
+            self.plan_error = f"rejected plan on /planner/trajectory: {exc}"
+            self.get_logger().error(self.plan_error)
+            self.diagnostics_callback()
+            return
+        self.plan = {"traj": traj, "stamp": cv.stamp_ns(msg.header.stamp)}
+        self.plan_error = ""
+        self.diagnostics_callback()
+
+    def path_callback(self, msg):
+        if msg.poses:
+            self.paths[cv.stamp_ns(msg.header.stamp)] = cv.path_to_samples(msg)
+            self._forget_old(self.paths)
+
+    def plan_info_callback(self, msg):
+        try:
+            info = json.loads(msg.data)
+            self.infos[int(info["stamp"])] = info
+            self._forget_old(self.infos)
+        except (ValueError, KeyError, TypeError) as exc:
+            self.get_logger().warning(f"ignored malformed /planner/plan_info: {exc}")
+
+    @staticmethod
+    def _forget_old(d, keep=8):
+        for k in sorted(d)[:-keep]:
+            del d[k]
+
+    def joint_state_callback(self, msg):
+        try:
+            theta, dtheta, effort = cv.joint_state_values(msg, self.joint)
+        except (ValueError, IndexError) as exc:
+            self.get_logger().warning(f"ignored /joint_states: {exc}",
+                                      throttle_duration_sec=2.0)
+            return
+        t = cv.from_stamp(msg.header.stamp, self.epoch_ns)
+        self.joint_state = (t, theta, dtheta, effort, self._now())
+        run = self.run
+        if run is None or self.schedule is None or t < run.t_start:
+            return
+        error = self.schedule.sample(t)[0] - theta
+        run.stats.add(t, error)
+        if run.state == "running" and abs(error) > self.p["tracking_error_limit"]:
+            self._safe_stop(f"tracking error {error:+.4f} rad at t={t - run.t_start:.3f} s "
+                            f"exceeds tracking_error_limit {self.p['tracking_error_limit']} rad")
+
+    def odom_callback(self, msg):
+        v = cv.odometry_values(msg)
+        t = cv.from_stamp(msg.header.stamp, self.epoch_ns)
+        self.odom = (t, v)
+        run = self.run
+        if run is not None and run.state == "settling" and run.settle is not None:
+            if run.settle.update(t, v["dx"], v["dy"], v["dphi"]):
+                run.final_pose = [v["x"], v["y"], v["phi"]]
+                self._judge(run, settled=True)
+
+    def contact_callback(self, msg):
+        try:
+            c = json.loads(msg.data)
+        except ValueError:
+            c = {"mode": msg.data, "surface": ""}
+        self.contact = c
+        run = self.run
+        if run is not None:
+            key = [c.get("mode", ""), c.get("surface", "")]
+            if not run.modes or run.modes[-1][1:] != key:
+                stamp = c.get("stamp")
+                t = (int(stamp) - self.epoch_ns) * 1e-9 if stamp else self._now()
+                run.modes.append([round(t - run.t_start, 4)] + key)
+
+    # ------------------------------------------------------------------ services
+    def execute_callback(self, request, response):
+        self._take_measurements()
+        now = self._now()
+        refusal = self._why_not_execute(now)
+        if refusal:
+            return self._answer(response, False, {"error": refusal})
+        traj = self.plan["traj"]
+        info = self.infos.get(self.plan["stamp"], {})
+        preempted = None
+        if self.run is not None and self.run.state in ACTIVE:
+            preempted = self.run
+            t_h = now + self.p["handover_delay"]
+            brake = self._brake_from(t_h)
+            rest = float(brake.theta[-1])
+            self._finish(preempted, False, "preempted by a new /executor/execute")
+            reason = check_start(traj, rest, 0.0, self.p["start_tolerance_theta"],
+                                 self.p["start_tolerance_dtheta"])
+            if reason:
+                return self._answer(response, False, {
+                    "error": f"new plan refused: {reason} (the arm brakes to rest there)",
+                    "preempted_run": preempted.id, "rest_theta": rest,
+                    "brake_time": brake.duration})
+            t_start = t_h + brake.duration + 0.05
+            self.schedule.take_over(t_start, traj, "plan")
+        else:
+            t_start = now + max(self.p["start_delay"], self.p["lookahead"])
+            self.schedule = CommandSchedule(t_start, traj, "plan")
+            self.next_t = t_start
+        t_end = t_start + traj.duration
+        if abs(traj.dtheta[-1]) > 1e-6:  # never leave the arm moving at the plan's end
+            self.schedule.take_over(t_end, brake_profile(
+                self.arm, float(traj.theta[-1]), float(traj.dtheta[-1]),
+                object_load(self.arm, traj.dtheta[-1], traj.ddtheta[-1], traj.effort[-1]),
+                self.p["brake_fraction"], dt=1.0 / self.p["rate"]), "brake")
+        self.runs += 1
+        goal = info.get("goal_pose")
+        if goal is None and self.plan["stamp"] in self.paths:
+            path = self.paths[self.plan["stamp"]]
+            goal = [float(path["x"][-1]), float(path["y"][-1]), float(path["phi"][-1])]
+        self.run = Run(id=self.runs, task=str(info.get("task", "")),
+                       plan_stamp=self.plan["stamp"], t_start=t_start, t_plan_end=t_end,
+                       goal=goal)
+        if self.contact is not None:
+            self.run.modes.append([0.0, self.contact.get("mode", ""),
+                                   self.contact.get("surface", "")])
+        self.get_logger().info(f"run {self.run.id} ({self.run.task or 'plan'}): starts in "
+                               f"{t_start - now:.3f} s, {traj.duration:.3f} s long")
+        self.diagnostics_callback()
+        return self._answer(response, True, {
+            "run": self.run.id, "task": self.run.task, "plan_stamp": self.plan["stamp"],
+            "start_stamp": cv.stamp_ns(cv.to_stamp(t_start, self.epoch_ns)),
+            "starts_in": t_start - now, "duration": traj.duration,
+            "preempted_run": preempted.id if preempted else None, "goal_pose": goal})
+
+    def _why_not_execute(self, now):
+        if self.plan is None:
+            return ("no plan: nothing received on /planner/trajectory (call "
+                    "/planner/plan/<task> first)" + (f"; {self.plan_error}"
+                                                      if self.plan_error else ""))
+        if self.joint_state is None:
+            return "no /joint_states received from the drive"
+        age = now - self.joint_state[4]
+        if age > self.p["joint_state_timeout"]:
+            return (f"/joint_states is {age:.2f} s old (joint_state_timeout "
+                    f"{self.p['joint_state_timeout']} s): is the drive running?")
+        if (self.run is not None and self.run.state == "stopping") or (
+                self.run is None and self.next_t is not None):
+            return "busy: a safe stop is in progress; execute again once the arm is at rest"
+        traj = self.plan["traj"]
+        problems = check_limits(self.arm, traj, self.p["limit_tolerance"])
+        if problems:
+            return "plan breaks the motor limits: " + "; ".join(problems)
+        if self.run is None or self.run.state not in ACTIVE:
+            _, theta, dtheta, _, _ = self.joint_state
+            reason = check_start(traj, theta, dtheta, self.p["start_tolerance_theta"],
+                                 self.p["start_tolerance_dtheta"])
+            if reason:
+                return reason + " (reset the drive or plan from the arm's state)"
+        return None
+
+    def abort_callback(self, request, response):
+        run = self.run
+        if run is None or run.state not in ACTIVE:
+            return self._answer(response, False, {"error": "nothing to abort: no execution "
+                                                           "is running"})
+        if run.state == "stopping":
+            return self._answer(response, False, {"error": f"run {run.id} is already "
+                                                           "stopping", "run": run.id})
+        if run.state == "settling":
+            self._finish(run, False, "aborted by /executor/abort while the object settled")
+            return self._answer(response, True, {"aborted_run": run.id, "brake_time": 0.0})
+        brake = self._safe_stop("aborted by /executor/abort")
+        return self._answer(response, True, {"aborted_run": run.id,
+                                             "rest_theta": float(brake.theta[-1]),
+                                             "brake_time": brake.duration})
+
+    @staticmethod
+    def _answer(response, success, body):
+        response.success = bool(success)
+        response.message = cv.json_line(body)
+        return response
+
+    # ------------------------------------------------------------------ safe stop
+    def _brake_from(self, t_h):
+        """Replace the command from t_h on by a brake to rest from the commanded state."""
+        theta, dtheta, ddtheta, effort = self.schedule.sample(t_h)
+        tau_obj = object_load(self.arm, dtheta, ddtheta, effort) \
+            if self.schedule.label_at(t_h) == "plan" else 0.0
+        brake = brake_profile(self.arm, theta, dtheta, tau_obj, self.p["brake_fraction"],
+                              dt=1.0 / self.p["rate"])
+        self.schedule.take_over(t_h, brake, "brake")
+        if self.next_t is None or self.next_t > t_h:
+            self.next_t = t_h
+        return brake
+
+    def _safe_stop(self, reason):
+        run = self.run
+        brake = self._brake_from(self._now() + self.p["handover_delay"])
+        run.state = "stopping"
+        run.stop_reason = reason
+        self.get_logger().warning(f"run {run.id}: safe stop: {reason}")
+        self.diagnostics_callback()
+        return brake
+
+    # ------------------------------------------------------------------ streaming
+    def _take_measurements(self):
+        """Bring /joint_states and /object/odom up to date (dynmanip_ros.queues)."""
+        take_pending(self.joint_state_sub, self.joint_state_callback)
+        take_pending(self.odom_sub, self.odom_callback)
+
+    def stream_callback(self):
+        self._take_measurements()
+        now = self._now()
+        if self.schedule is not None and self.next_t is not None:
+            lag = self.arm.motor.torque_lag if self.p["lag_compensation"] else 0.0
+            pts = self.schedule.setpoints(self.next_t, now + self.p["lookahead"],
+                                          1.0 / self.p["rate"], lag)
+            feedforward = self.p["feedforward"]
+            for sp in pts:
+                if not feedforward:
+                    sp = dataclasses.replace(sp, effort=0.0)
+                self.command_pub.publish(cv.setpoint_to_msg(sp, self.joint, self.epoch_ns))
+            if pts:
+                late = sum(sp.t < now for sp in pts)
+                if self.run is not None:
+                    self.run.sent += len(pts)
+                    self.run.sent_late += late
+                self.next_t = pts[-1].t + 1e-6
+            if self.next_t > self.schedule.end:
+                self.next_t = None  # everything sent; the drive holds the last setpoint
+        self._update_run(now)
+
+    def _update_run(self, now):
+        run = self.run
+        if run is None:
+            return
+        if run.state == "running" and now > max(run.t_plan_end, self.schedule.end):
+            run.state = "settling"
+            run.deadline = now + self.p["settle_timeout"]
+            run.settle = SettleDetector(self.p["settle_window"], self.p["settle_speed"],
+                                        self.p["settle_rate"])
+            if run.goal is None:  # nothing to judge the object by: tracking alone
+                self._judge(run, settled=False)
+        elif run.state == "settling" and now > run.deadline:
+            if self.odom is not None:
+                run.final_pose = [self.odom[1]["x"], self.odom[1]["y"], self.odom[1]["phi"]]
+            self._judge(run, settled=False)
+        elif run.state == "stopping" and now > self.schedule.end + 0.1:
+            self._finish(run, False, run.stop_reason)
+
+    def _judge(self, run, settled):
+        if run.goal is None:
+            self._finish(run, True, "executed (no object goal to judge against)")
+            return
+        if run.final_pose is None:
+            self._finish(run, False, "no /object/odom received: cannot judge the object")
+            return
+        dist, dang = pose_error(run.final_pose, run.goal)
+        ok_pos = dist <= self.p["goal_tolerance_position"]
+        ok_ang = abs(dang) <= self.p["goal_tolerance_angle"]
+        slipped = [m for m in run.modes if "slip" in str(m[1])]
+        if ok_pos and ok_ang and settled and not slipped:
+            self._finish(run, True, f"object at the goal: {dist * 100:.2f} cm, "
+                                    f"{math.degrees(dang):+.2f} deg", dist, dang)
+            return
+        why = []
+        if not settled:
+            why.append(f"the object did not settle within {self.p['settle_timeout']} s")
+        if not ok_pos or not ok_ang:
+            why.append(f"object missed the goal by {dist * 100:.2f} cm and "
+                       f"{math.degrees(dang):+.2f} deg (tolerance "
+                       f"{self.p['goal_tolerance_position'] * 100:.1f} cm, "
+                       f"{math.degrees(self.p['goal_tolerance_angle']):.1f} deg)")
+        if slipped:
+            why.append(f"the object slipped at t={slipped[0][0]:.3f} s")
+        self._finish(run, False, "; ".join(why), dist, dang)
+
+    def _finish(self, run, success, reason, dist=None, dang=None):
+        run.state = "done"
+        sent = max(run.sent, 1)
+        result = {
+            "run": run.id, "task": run.task, "plan_stamp": run.plan_stamp,
+            "success": bool(success), "reason": reason,
+            "tracking_error": {"peak": run.stats.peak, "rms": run.stats.rms,
+                               "samples": run.stats.n},
+            "setpoints": {"sent": run.sent, "sent_late": run.sent_late,
+                          "late_share": run.sent_late / sent},
+            "object": {"final_pose": run.final_pose, "goal_pose": run.goal,
+                       "position_error": dist, "angle_error": dang},
+            "contact_modes": run.modes[-20:],
+            "feedforward": self.p["feedforward"],
+        }
+        self.last_result = result
+        if self.run is run:
+            self.run = None
+        self.result_pub.publish(cv.string_msg(result))
+        text = (f"run {run.id} ({run.task or 'plan'}): {'success' if success else 'FAILED'}: "
+                f"{reason}; tracking peak {run.stats.peak:.4f} rad, rms {run.stats.rms:.4f} rad")
+        if success:  # (rclpy wants one severity per logging call site)
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text)
+        self.diagnostics_callback()
+
+    # ------------------------------------------------------------------ diagnostics
+    def diagnostics_callback(self):
+        run = self.run
+        values = {"state": run.state if run else "idle",
+                  "plan_stamp": self.plan["stamp"] if self.plan else 0,
+                  "plan_duration": self.plan["traj"].duration if self.plan else 0.0,
+                  "rejected_plans": self.rejected_plans, "plan_error": self.plan_error,
+                  "runs": self.runs}
+        if run is not None:
+            now = self._now()
+            span = max(run.t_plan_end - run.t_start, 1e-9)
+            values.update({"run": run.id, "task": run.task,
+                           "progress": min(max((now - run.t_start) / span, 0.0), 1.0),
+                           "tracking_error": run.stats.last,
+                           "tracking_error_peak": run.stats.peak,
+                           "tracking_error_rms": run.stats.rms,
+                           "setpoints_sent": run.sent, "setpoints_sent_late": run.sent_late})
+            level = "warn" if run.state == "stopping" else "ok"
+            message = (f"run {run.id} ({run.task or 'plan'}) {run.state}"
+                       + (f": {run.stop_reason}" if run.stop_reason else ""))
+        elif self.last_result is not None:
+            res = self.last_result
+            values["last_result"] = cv.json_line(res)
+            level = "ok" if res["success"] else "error"
+            message = (f"idle; run {res['run']} ({res['task'] or 'plan'}) "
+                       f"{'succeeded' if res['success'] else 'FAILED'}: {res['reason']}")
+        else:
+            level, message = ("warn", self.plan_error) if self.plan_error else ("ok", "idle")
+        self.diag_pub.publish(cv.diagnostic_array(self.get_clock().now().to_msg(),
+                                                  "dynmanip/executor", "nsk_arm", level,
+                                                  message, values))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    executor = SingleThreadedExecutor()
+    try:
+        node = ExecutorNode()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

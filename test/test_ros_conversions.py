@@ -1,0 +1,126 @@
+"""dynmanip_ros.conversions: messages <-> core records, round trips and refusals (no ROS
+graph: messages are plain Python objects)."""
+import math
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from dynmanip_core.execution import Setpoint
+from dynmanip_core.plan import ArmTrajectory, ObjectTrajectory
+from dynmanip_ros import conversions as cv
+
+EPOCH = 1_700_000_000_123_456_789
+
+
+def arm_traj(T=0.9, dt=1e-3):
+    t = np.arange(0.0, T + dt / 2, dt)
+    return ArmTrajectory(t=t, theta=np.sin(t), dtheta=np.cos(t), ddtheta=-np.sin(t),
+                         effort=3.0 * t, phase=["g1"] * len(t))
+
+
+def test_stamps_round_trip():
+    for t in (0.0, 1e-9, 0.123456789, 12345.5):
+        assert cv.from_stamp(cv.to_stamp(t, EPOCH), EPOCH) == pytest.approx(t, abs=1e-9)
+
+
+def test_planned_trajectory_round_trip_at_the_executor_rate():
+    arm = arm_traj(T=0.901)
+    msg = cv.arm_to_joint_trajectory(arm, "arm_joint", 500.0, Time(sec=5), "world")
+    assert msg.joint_names == ["arm_joint"]
+    assert len(msg.points) == 452  # 0, 2 ms, ..., 900 ms and the end 901 ms
+    back = cv.joint_trajectory_to_arm(msg, "arm_joint")
+    assert back.t[-1] == pytest.approx(0.901)
+    assert np.allclose(np.diff(back.t[:-1]), 0.002)
+    th, dth, ddth, eff = arm.sample(back.t)
+    assert np.allclose(back.theta, th) and np.allclose(back.effort, eff)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda m: setattr(m, "joint_names", ["other"]), "joint_names ['other'] != ['arm_joint']"),
+    (lambda m: setattr(m, "points", m.points[:1]), "need at least 2"),
+    (lambda m: setattr(m.points[3], "effort", []), "point 3: effort has 0 values"),
+    (lambda m: setattr(m.points[2], "positions", [float("nan")]), "positions holds non-finite"),
+    (lambda m: setattr(m.points[5], "time_from_start", m.points[4].time_from_start),
+     "must increase strictly"),
+])
+def test_malformed_planned_trajectories_are_refused(change, message):
+    msg = cv.arm_to_joint_trajectory(arm_traj(), "arm_joint", 500.0, Time(sec=5), "world")
+    change(msg)
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        cv.joint_trajectory_to_arm(msg, "arm_joint")
+
+
+def test_setpoint_round_trip():
+    sp = Setpoint(12.345678, 0.5, -1.25, 30.0, 7.5)
+    back = cv.msg_to_setpoint(cv.setpoint_to_msg(sp, "arm_joint", EPOCH), "arm_joint", EPOCH)
+    assert back.t == pytest.approx(sp.t, abs=1e-9)
+    assert (back.theta, back.dtheta, back.ddtheta, back.effort) == (0.5, -1.25, 30.0, 7.5)
+
+
+def command(**kw):
+    msg = JointTrajectory()
+    msg.header.stamp = Time(sec=1_700_000_001)
+    msg.joint_names = kw.get("names", ["arm_joint"])
+    p = JointTrajectoryPoint()
+    p.positions = kw.get("positions", [0.1])
+    p.velocities = kw.get("velocities", [0.0])
+    p.accelerations = kw.get("accelerations", [0.0])
+    p.effort = kw.get("effort", [0.0])
+    msg.points = [p] * kw.get("n_points", 1)
+    if kw.get("zero_stamp"):
+        msg.header.stamp = Time()
+    return msg
+
+
+MALFORMED = [
+    (dict(positions=[float("nan")]), "positions[0] is nan (not finite)"),
+    (dict(effort=[float("inf")]), "effort[0] is inf (not finite)"),
+    (dict(names=["wrist"]), "joint_names ['wrist'] != ['arm_joint']"),
+    (dict(names=[]), "joint_names [] != ['arm_joint']"),
+    (dict(positions=[]), "positions has 0 values; need exactly 1"),
+    (dict(velocities=[0.0, 1.0]), "velocities has 2 values; need exactly 1"),
+    (dict(n_points=0), "0 points; a command carries exactly 1"),
+    (dict(n_points=2), "2 points; a command carries exactly 1"),
+    (dict(zero_stamp=True), "header.stamp is zero"),
+]
+
+
+@pytest.mark.parametrize("kw, message", MALFORMED)
+def test_malformed_setpoints_are_refused_with_the_reason(kw, message):
+    with pytest.raises(ValueError) as err:
+        cv.msg_to_setpoint(command(**kw), "arm_joint", EPOCH)
+    assert message in str(err.value)
+
+
+def test_object_path_keeps_times_and_unwrapped_angle():
+    t = np.linspace(0.0, 1.0, 101)
+    phi = -4.0 * t  # more than half a turn: yaw wraps, the samples unwrap it
+    obj = ObjectTrajectory(t=t, x=t, y=2 * t, phi=phi, dx=0 * t, dy=0 * t, dphi=0 * t,
+                           mode=["grasp"] * 101)
+    msg = cv.object_to_path(obj, Time(sec=3, nanosec=5), "world")
+    back = cv.path_to_samples(msg)
+    assert np.allclose(back["t"], t) and np.allclose(back["y"], 2 * t)
+    assert np.allclose(back["phi"], phi)
+
+
+def test_odometry_carries_pose_twist_and_covariance():
+    state = {"x": 0.1, "y": 0.2, "phi": 3.0, "dx": -1.0, "dy": 0.5, "dphi": 2.0}
+    msg = cv.odometry_msg(state, Time(sec=1), "world", "object", 0.002, 0.01, 0.2, 1.0)
+    back = cv.odometry_values(msg)
+    assert back == pytest.approx(state)
+    assert msg.pose.covariance[0] == pytest.approx(0.002 ** 2)
+    assert msg.pose.covariance[35] == pytest.approx(0.01 ** 2)
+    assert msg.child_frame_id == "object"
+
+
+def test_json_line_is_one_line_and_has_no_nan():
+    line = cv.json_line({"a": float("nan"), "b": np.float64(1.5), "c": [np.int64(2)],
+                         "d": "x\ny"})
+    assert "\n" not in line and line == '{"a":null,"b":1.5,"c":[2],"d":"x\\ny"}'
+
+
+def test_yaw_quaternion_round_trip():
+    for phi in (-3.0, -0.5, 0.0, 1.0, math.pi - 1e-6):
+        assert cv.quaternion_yaw(cv.yaw_quaternion(phi)) == pytest.approx(phi)

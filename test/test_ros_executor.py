@@ -1,0 +1,188 @@
+"""Executor and simulated driver together, with hand-built plans published on
+/planner/trajectory (the executor's only plan input): execution with feed-forward, refusals,
+abort with a safe stop, pre-emption, and the tracking watchdog.  No planner needed."""
+import time
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+
+from dynmanip_core.config import load_library
+from dynmanip_ros.bringup import Bringup
+from ros_support import Client, grasp_plan
+
+pytestmark = pytest.mark.timeout(120)
+EXECUTOR = "dynmanip/executor"
+
+
+@pytest.fixture(scope="module")
+def library():
+    return load_library()
+
+
+@pytest.fixture(scope="module")
+def suite():
+    with Bringup(nodes=("executor", "nsk_driver")) as s:
+        client = Client(s)
+        assert client.wait_for(lambda: client.joint_states, 10.0), "no /joint_states"
+        yield s, client
+
+
+def load(client, plan):
+    """Publish a plan as the planner would and wait until the executor has it."""
+    stamp = client.publish_plan(plan)
+    assert client.wait_executor_has(stamp), "the executor did not receive the plan"
+    return stamp
+
+
+def reset(client, task="carry"):
+    ok, msg = client.call(f"/nsk_driver/reset/{task}")
+    assert ok, msg
+    time.sleep(0.1)  # the executor needs a fresh /joint_states after the reset
+    return msg
+
+
+def set_param(suite, node, name, value):
+    s, _ = suite
+    result = s[node].set_parameters([Parameter(name, value=value)])[0]
+    assert result.successful, result.reason
+
+
+def test_execute_without_a_plan_is_refused(suite):
+    _, client = suite
+    ok, msg = client.call("/executor/execute")
+    assert not ok and msg["error"].startswith("no plan: nothing received on "
+                                              "/planner/trajectory")
+
+
+def test_abort_with_nothing_running_is_refused(suite):
+    _, client = suite
+    ok, msg = client.call("/executor/abort")
+    assert not ok and "nothing to abort" in msg["error"]
+
+
+def test_a_carry_executes_with_feedforward_and_reaches_its_goal(suite, library):
+    _, client = suite
+    reset(client)
+    plan = grasp_plan(library, waypoints=((0.0, 0.0), (1.2, 0.3)))
+    stamp = load(client, plan)
+    ok, msg = client.call("/executor/execute")
+    assert ok, msg
+    assert msg["plan_stamp"] == stamp and msg["duration"] == pytest.approx(plan.arm.duration)
+    running = client.wait_diag(EXECUTOR, lambda d: d[3].get("state") == "running"
+                               and d[3].get("progress", 0) > 0.2, 10.0)
+    assert running is not None, "no progress on /diagnostics"
+    assert "tracking_error_peak" in running[3]
+    result = client.wait_result(msg["run"], 20.0)
+    assert result is not None and result["success"], result
+    assert result["tracking_error"]["peak"] < 0.005
+    assert result["object"]["position_error"] < 0.01
+    assert abs(result["object"]["angle_error"]) < np.radians(3)
+    assert result["setpoints"]["sent"] == len(np.arange(0.0, plan.arm.duration, 0.002)) + 1
+
+
+def test_a_plan_that_does_not_start_at_the_arm_is_refused(suite, library):
+    _, client = suite
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.5), (1.0, 0.8))))
+    ok, msg = client.call("/executor/execute")
+    assert not ok
+    assert msg["error"].startswith("plan starts at theta=0.5000 rad but the arm is at 0.0000")
+
+
+def test_a_plan_beyond_the_motor_limits_is_refused(suite, library):
+    _, client = suite
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (0.25, 2.5))))
+    ok, msg = client.call("/executor/execute")
+    assert not ok
+    assert msg["error"].startswith("plan breaks the motor limits: ")
+    assert "exceeds the motor limit 10.0 rad/s" in msg["error"]
+    assert "exceeds the peak torque 150.0 N m" in msg["error"]
+
+
+def test_abort_brakes_to_rest_within_the_torque_limit(suite, library):
+    _, client = suite
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 1.0))))
+    ok, msg = client.call("/executor/execute")
+    assert ok, msg
+    time.sleep(msg["starts_in"] + 0.45)  # mid-motion, near the top speed
+    ok, ab = client.call("/executor/abort")
+    assert ok and ab["aborted_run"] == msg["run"] and ab["brake_time"] > 0
+    result = client.wait_result(msg["run"], 10.0)
+    assert not result["success"] and result["reason"] == "aborted by /executor/abort"
+    time.sleep(0.3)
+    states = client.states_since(msg["start_stamp"])
+    assert max(abs(s[3]) for s in states) <= library.arm.motor.peak_torque
+    assert max(abs(s[2]) for s in states[-20:]) < 1e-2
+    assert states[-1][1] == pytest.approx(ab["rest_theta"], abs=5e-3)
+    assert states[-1][1] < 0.9  # it stopped short of the plan's end
+
+
+def test_preempting_mid_motion_stops_safely_and_refuses_a_plan_from_elsewhere(suite,
+                                                                              library):
+    _, client = suite
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 1.0))))
+    ok, first = client.call("/executor/execute")
+    assert ok, first
+    time.sleep(first["starts_in"] + 0.4)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, -0.3))))
+    ok, second = client.call("/executor/execute")
+    assert not ok
+    assert second["preempted_run"] == first["run"]
+    assert second["error"].startswith("new plan refused: plan starts at theta=0.0000 rad")
+    result = client.wait_result(first["run"], 5.0)
+    assert not result["success"] and "preempted" in result["reason"]
+    time.sleep(second["brake_time"] + 0.4)
+    states = client.states_since(first["start_stamp"])
+    assert max(abs(s[3]) for s in states) <= library.arm.motor.peak_torque
+    assert max(abs(s[2]) for s in states[-20:]) < 1e-2  # at rest, holding
+    assert states[-1][1] == pytest.approx(second["rest_theta"], abs=5e-3)
+
+
+def test_preempting_during_a_dwell_hands_over_to_the_new_plan(suite, library):
+    _, client = suite
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (0.8, 0.3), (3.0, 0.3))))
+    ok, first = client.call("/executor/execute")
+    assert ok, first
+    time.sleep(first["starts_in"] + 1.3)  # the arm dwells at 0.3 rad
+    second_plan = grasp_plan(library, waypoints=((0.0, 0.3), (1.0, 0.0)))
+    load(client, second_plan)
+    ok, second = client.call("/executor/execute")
+    assert ok, second
+    assert second["preempted_run"] == first["run"]
+    assert not client.wait_result(first["run"], 5.0)["success"]
+    result = client.wait_result(second["run"], 15.0)
+    assert result["success"], result
+    assert result["object"]["position_error"] < 0.01
+    states = client.states_since(second["start_stamp"])
+    assert states[-1][1] == pytest.approx(0.0, abs=2e-3)
+
+
+def test_the_tracking_watchdog_aborts_and_reports(suite, library):
+    _, client = suite
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 1.0))))
+    # PD alone lags by about J ddtheta / kp = 0.748 * 5.8 / 2700 = 1.6 mrad here
+    set_param(suite, "executor", "feedforward", False)
+    set_param(suite, "executor", "tracking_error_limit", 1e-3)
+    try:
+        ok, msg = client.call("/executor/execute")
+        assert ok, msg
+        result = client.wait_result(msg["run"], 10.0)
+    finally:
+        set_param(suite, "executor", "tracking_error_limit", 0.05)
+        set_param(suite, "executor", "feedforward", True)
+    assert not result["success"]
+    assert "exceeds tracking_error_limit 0.001 rad" in result["reason"]
+    diag = client.wait_diag(EXECUTOR, lambda d: d[1] == "error" and "FAILED" in d[2], 5.0)
+    assert diag is not None and "tracking error" in diag[2]
+    # and the executor still serves
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3))))
+    ok, msg = client.call("/executor/execute")
+    assert ok, msg
+    assert client.wait_result(msg["run"], 10.0)["success"]
