@@ -16,13 +16,13 @@ import numpy as np
 from scipy.optimize import least_squares, minimize
 
 from .bspline import UniformCubicBSpline
-from .contact import flush_angle, pose_on_surface, roll_bounds
+from .contact import pose_on_surface
 from .flight import bang_bang_profile, flight_state, grasp_release_state, roll_release_state
 from .kinematics import point_acceleration, point_position, point_velocity
-from .model import GRAVITY, CatchGoal, Carry, Contact, Library, StateGoal, Task, rot
+from .model import GRAVITY, Carry, Contact, Library, Task, rot
 from .motor import inverse_dynamics, object_torque
 from .plan import ArmTrajectory, ObjectTrajectory, Plan
-from .problem import DEFAULT_DURATIONS, ManipulationProblem, settle_angle
+from .problem import ManipulationProblem, settle_angle
 from .recheck import recheck
 from .roll import RollGeometry, integrate_roll, roll_dynamics
 
@@ -90,12 +90,10 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
     ph = task.phases
     if ph in ("gf", "grf", "rgf"):
         # swing through the release: wind back, then accelerate forwards
-        goal_th = problem.catch["theta"] if problem.catch else task.initial_theta
         shapes.append(0.8 * x ** 2)
         shapes.append(-0.3 * np.sin(np.pi * x) + 0.9 * x ** 3)
         shapes.append(0.6 * np.sin(np.pi * x))
         shapes.append(-0.6 * x ** 2)
-        del goal_th
     elif ph.startswith("r"):
         # a snatch: accelerate hard into the object from rest, then come to rest
         for a, delta in ((10.0, 0.8), (8.0, 0.7), (12.0, 0.9)):

@@ -654,7 +654,6 @@ class ManipulationProblem:
                 cb, sb = np.cos(beta + psi), np.sin(beta + psi)
                 rx = cb * v[0] - sb * v[1]
                 ry = sb * v[0] + cb * v[1]
-                cxL, cyL = P[0] - rx, P[1] - ry
                 w = dth + dpsi
                 # world: x = R(P - r); v = dth perp(R P) - w perp(R r)
                 PxW, PyW = ct * P[0] - st * P[1], st * P[0] + ct * P[1]
