@@ -247,7 +247,11 @@ def plan(library: Library, name: str, overrides: dict | None = None, progress=No
                     [library.tasks.get(s) for s in getattr(item, "steps", ())
                      if isinstance(s, str)]))
         if key in _CACHE:
-            return Plan.from_dict(_CACHE[key])
+            hit = Plan.from_dict(_CACHE[key])
+            if progress is not None:  # say what the memoised plan's starts did
+                for run in hit.solver.get("runs", []):
+                    progress({**run, "check": {}})
+            return hit
     result = _plan_uncached(library, name, item, overrides, progress, n_random, options)
     if cache and result.success:
         if len(_CACHE) >= _CACHE_SIZE:
@@ -355,8 +359,11 @@ def verify_plan(library: Library, plan: Plan, density: int = 4) -> dict:
                                                             atol=1e-9):
         dev = float("inf")
     else:
+        peak = library.arm.motor.peak_torque
         dev = float(max(np.max(np.abs(rebuilt.theta - plan.arm.theta)),
-                        np.max(np.abs(rebuilt.dtheta - plan.arm.dtheta)) * 1e-2))
+                        np.max(np.abs(rebuilt.dtheta - plan.arm.dtheta)) * 1e-2,
+                        np.max(np.abs(rebuilt.ddtheta - plan.arm.ddtheta)) * 1e-3,
+                        np.max(np.abs(rebuilt.effort - plan.arm.effort)) / peak))
     entry = {"constraint": "trajectory_matches_solution", "violation": dev, "unit": "angle",
              "tolerance": 1e-6}
     result["worst"] = [entry] + result["worst"]
@@ -510,11 +517,17 @@ def build_plan(problem: ManipulationProblem, z, solver: dict, check: dict) -> Pl
     ts = end + np.arange(1, int(HOLD / SAMPLE_DT) + 1) * SAMPLE_DT
     t_all.append(ts), th_all.append(np.full_like(ts, th_hold))
     dth_all.append(np.zeros_like(ts)), ddth_all.append(np.zeros_like(ts))
+    # holding at rest, the motor carries the object's weight: at its last contact pose, or
+    # at the caught pose after a catch (nothing after a flight to a free goal state)
     tau_hold = np.zeros_like(ts)
+    weight = np.tile([0.0, obj.mass * GRAVITY], (len(ts), 1))
     if not problem.has_flight:
         g = problem.geom[problem.contact_phases[-1]]
         x = point_position(np.full_like(ts, th_hold), g["c_L"])
-        tau_hold = object_torque(x, np.tile([0.0, obj.mass * GRAVITY], (len(ts), 1)), 0.0)
+        tau_hold = object_torque(x, weight, 0.0)
+    elif problem.catch is not None:
+        x = np.tile(goal["pose"][:2], (len(ts), 1))
+        tau_hold = object_torque(x, weight, 0.0)
     tau_all.append(tau_hold)
     phase_all += ["hold"] * len(ts)
     arm_traj = ArmTrajectory(np.concatenate(t_all), np.concatenate(th_all),

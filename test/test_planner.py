@@ -1,0 +1,654 @@
+"""The planner's NLP, its solver and its plans (dynmanip_core.problem, .planner, .recheck, .plan).
+
+Fast checks only (the whole file runs in well under a minute on two cores); the slow
+end-to-end planning and replay of the paper's tasks live elsewhere.
+
+* Jacobians: every constraint block and the objective of every task in the shipped
+  config, analytic against central differences, at the first initial guess and at a seeded
+  perturbation of it.  The check is scale-aware, |J - J_fd| <= 1e-6 max(|J_fd|, 1)
+  elementwise, and is itself tested: one entry off by 1e-4 must be caught.  At the first
+  guess, which is built from round numbers, a sample of the roll can sit exactly on a
+  B-spline breakpoint; there theta'''(t) jumps, so d theta''(t_j)/d(duration) has two
+  one-sided values and the analytic derivative must equal one of them.
+* Structure: which blocks each phase sequence gets, their kinds and sizes in terms of the
+  knots K and samples per phase p.
+* Plans: a solved plan passes ``verify_plan``; the same plan altered after solving is
+  rejected, naming the constraint it breaks.
+* Bad requests (STYLE item 6): a table of inputs and the error each raises; an unreachable
+  goal comes back as an unsuccessful Plan naming the violated constraints.
+* The plan file round trip and ``dynmanip plan`` on the command line.
+"""
+from __future__ import annotations
+
+import copy
+import functools
+import json
+import re
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+
+from dynmanip_core.config import load_library
+from dynmanip_core.plan import SCHEMA, Plan, _plain
+from dynmanip_core.planner import apply_overrides, initial_guesses, plan, verify_plan
+from dynmanip_core.problem import PLANNER_DEFAULTS, ManipulationProblem, check_options
+from dynmanip_core.recheck import recheck
+
+LIB = load_library()
+TASKS = sorted(LIB.tasks)
+
+RTOL = 1e-6  # |J - J_fd| <= RTOL * max(|J_fd|, 1); the analytic Jacobians agree to ~1e-7
+FD_STEP = 1e-6  # relative step, h_i = FD_STEP * max(1, |z_i|)
+PERTURB = {"knots": 0.05, "durations": 0.02, "mu": 0.05}  # std of the seeded perturbation
+
+
+def build(task, lib=LIB):
+    """The default NLP of ``task`` (a Task or a task name)."""
+    if isinstance(task, str):
+        task = lib.tasks[task]
+    return ManipulationProblem(lib.arm, lib.objects[task.object], task).add_defaults()
+
+
+# ------------------------------------------------------------------------------ Jacobians
+
+def design_points(problem):
+    """The first initial guess (clipped to the bounds) and a seeded perturbation of it."""
+    lo, hi = np.array(problem.bounds(), dtype=float).T
+    z0 = np.clip(initial_guesses(problem, n_random=0)[0][1], lo, hi)
+    std = np.full(problem.n, PERTURB["knots"])
+    std[problem.K:] = PERTURB["durations"]
+    if problem.mu_free:
+        std[problem.i_mu] = PERTURB["mu"]
+    rng = np.random.default_rng(20240917)
+    z1 = np.clip(z0 + std * rng.standard_normal(problem.n), lo, hi)
+    return z0, z1
+
+
+def evaluate_all(problem, z):
+    """{block name (or 'objective'): (values (m,), Jacobian (m, n))} at z."""
+    it = problem.iterate(z)
+    out = {}
+    for block, fun in zip(problem.blocks, problem._block_funs):
+        v, j = fun(it)
+        out[block.name] = (np.array(v, dtype=float), np.array(j, dtype=float))
+    f, g = problem.objective(z)
+    out["objective"] = (np.array([f], dtype=float), np.array(g, dtype=float)[None, :])
+    return out
+
+
+class FD(NamedTuple):
+    """Analytic Jacobian J and finite differences of one block at one point, each (m, n)."""
+
+    J: np.ndarray
+    central: np.ndarray
+    forward: np.ndarray  # second order one-sided: (-3 f0 + 4 f(z + h) - f(z + 2h)) / 2h
+    backward: np.ndarray
+    noise: np.ndarray  # bound on the rounding error of the one-sided differences
+
+
+def finite_differences(problem, z):
+    """{name: FD} for every block (and the objective) at z."""
+    f0 = evaluate_all(problem, z)
+    fd = {k: [j] + [np.zeros_like(j) for _ in range(4)] for k, (_, j) in f0.items()}
+    eps = np.finfo(float).eps
+    for i in range(problem.n):
+        h = FD_STEP * max(1.0, abs(z[i]))
+        e = np.zeros(problem.n)
+        e[i] = h
+        fp, fm = evaluate_all(problem, z + e), evaluate_all(problem, z - e)
+        fp2, fm2 = evaluate_all(problem, z + 2 * e), evaluate_all(problem, z - 2 * e)
+        for k, (_, central, forward, backward, noise) in fd.items():
+            v0 = f0[k][0]
+            central[:, i] = (fp[k][0] - fm[k][0]) / (2 * h)
+            forward[:, i] = (-3 * v0 + 4 * fp[k][0] - fp2[k][0]) / (2 * h)
+            backward[:, i] = (3 * v0 - 4 * fm[k][0] + fm2[k][0]) / (2 * h)
+            mag = np.max(np.abs([v0, fp[k][0], fm[k][0], fp2[k][0], fm2[k][0]]), axis=0)
+            # each value carries a few ulps of rounding; the stencils' weights sum to 8 / 2h
+            noise[:, i] = 64 * eps * mag / (2 * h)
+    return {k: FD(*v) for k, v in fd.items()}
+
+
+@functools.lru_cache(maxsize=None)
+def jacobian_data(task_name):
+    """(problem, [per design point: {name: FD}]), computed once per task."""
+    problem = build(task_name)
+    return problem, [finite_differences(problem, z) for z in design_points(problem)]
+
+
+def jacobian_errors(J, fd: FD, one_sided: bool = True):
+    """Boolean mask of the entries where J disagrees with the finite differences ``fd``.
+
+    An entry agrees if it is within RTOL * max(|J_fd|, 1) of the central difference; with
+    ``one_sided``, an entry at a kink (the two one-sided differences disagree beyond their
+    rounding error) also agrees if it is within RTOL of one of them.
+    """
+    scale = np.maximum(np.abs(fd.central), 1.0)
+    bad = np.abs(J - fd.central) > RTOL * scale
+    if one_sided:
+        tol = RTOL * scale + fd.noise
+        side = (np.abs(J - fd.forward) <= tol) | (np.abs(J - fd.backward) <= tol)
+        bad &= ~(kinks(fd) & side)
+    return bad
+
+
+def kinks(fd: FD):
+    """Entries where the function has a kink along that coordinate: the one-sided
+    differences disagree by more than RTOL plus their rounding error."""
+    scale = np.maximum(np.abs(fd.central), 1.0)
+    return np.abs(fd.forward - fd.backward) > RTOL * scale + 2 * fd.noise
+
+
+JACOBIAN_CASES = [(t, name) for t in TASKS
+                  for name in [b.name for b in build(t).blocks] + ["objective"]]
+JACOBIAN_IDS = [f"{t}-{n}" for t, n in JACOBIAN_CASES]
+
+
+def _describe(bad, J, fd):
+    rows, cols = np.nonzero(bad)
+    worst = np.max(np.abs(J - fd.central)[bad] / np.maximum(np.abs(fd.central), 1.0)[bad])
+    i, j = rows[0], cols[0]
+    return (f"{bad.sum()} of {bad.size} entries disagree (worst relative {worst:.2e}); "
+            f"first at row {i}, column {j}: J {J[i, j]:.8g}, central {fd.central[i, j]:.8g}, "
+            f"forward {fd.forward[i, j]:.8g}, backward {fd.backward[i, j]:.8g}")
+
+
+@pytest.mark.parametrize("task,name", JACOBIAN_CASES, ids=JACOBIAN_IDS)
+def test_jacobian_at_first_guess(task, name):
+    problem, data = jacobian_data(task)
+    fd = data[0][name]
+    assert fd.J.shape == (len(fd.central), problem.n)
+    bad = jacobian_errors(fd.J, fd)
+    assert not bad.any(), _describe(bad, fd.J, fd)
+
+
+@pytest.mark.parametrize("task,name", JACOBIAN_CASES, ids=JACOBIAN_IDS)
+def test_jacobian_at_perturbed_point(task, name):
+    # a generic point: no sample on a breakpoint, no tie in a min, so no one-sided escape
+    problem, data = jacobian_data(task)
+    fd = data[1][name]
+    bad = jacobian_errors(fd.J, fd, one_sided=False)
+    assert not bad.any(), _describe(bad, fd.J, fd)
+    assert not kinks(fd).any()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_kinks_only_in_duration_columns(task):
+    # sample times t_j move with the durations across fixed breakpoint fractions of T; the
+    # knots and mu enter every block smoothly
+    problem, data = jacobian_data(task)
+    durations = range(problem.K, problem.K + len(problem.phase_keys))
+    for point in data:
+        for name, fd in point.items():
+            cols = np.nonzero(kinks(fd).any(axis=0))[0]
+            assert all(c in durations for c in cols), (name, cols)
+
+
+@pytest.mark.parametrize("task,block", [("roll", "roll"), ("demo_roll", "roll")])
+def test_first_roll_guess_has_a_breakpoint_sample(task, block):
+    # the kink branch of the check is exercised, not dead code: the roll task's first guess
+    # (durations 0.3, 0.2, 0.3 s, 9 knots: breakpoints every 0.8/6 s) puts a roll sample on
+    # the breakpoint at t = 0.4 s
+    problem, data = jacobian_data(task)
+    fd = data[0][block]
+    assert kinks(fd).any()
+    assert jacobian_errors(fd.J, fd, one_sided=False).any()  # central alone fails here
+    assert not jacobian_errors(fd.J, fd).any()
+
+
+TEST_OF_TEST = [("carry", "grasp[g1]"), ("throw", "catch"), ("throw", "objective"),
+                ("roll", "roll"), ("roll", "objective"), ("rolling_throw", "release_goal"),
+                ("rolling_throw", "catch"), ("snatch", "roll")]
+
+
+@pytest.mark.parametrize("task,name", TEST_OF_TEST)
+@pytest.mark.parametrize("which", ["largest", "smallest"])
+@pytest.mark.parametrize("point", [0, 1])
+def test_jacobian_check_catches_one_wrong_entry(task, name, which, point):
+    problem, data = jacobian_data(task)
+    fd = data[point][name]
+    mag = np.abs(fd.J)
+    i, j = np.unravel_index(np.argmax(mag) if which == "largest" else np.argmin(mag),
+                            fd.J.shape)
+    wrong = fd.J.copy()
+    wrong[i, j] += 1e-4 * max(abs(fd.J[i, j]), 1.0)
+    bad = jacobian_errors(wrong, fd)
+    assert bad[i, j] and bad.sum() == 1
+
+
+def test_jacobian_check_catches_wrong_entry_at_a_kink():
+    problem, data = jacobian_data("roll")
+    fd = data[0]["roll"]
+    for i, j in np.argwhere(kinks(fd)):
+        wrong = fd.J.copy()
+        wrong[i, j] += 1e-4 * max(abs(fd.J[i, j]), 1.0)
+        assert jacobian_errors(wrong, fd)[i, j]
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_blocks_return_their_declared_size(task):
+    problem = build(task)
+    it = problem.iterate(design_points(problem)[1])
+    got = {b.name: (len(fun(it)[0]), fun(it)[1].shape) for b, fun in
+           zip(problem.blocks, problem._block_funs)}
+    assert got == {b.name: (b.size, (b.size, problem.n)) for b in problem.blocks}
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_constraint_values_stack_the_blocks(task):
+    # what SLSQP sees is the blocks of each kind, in order, unchanged
+    problem = build(task)
+    z = design_points(problem)[1]
+    blocks = evaluate_all(problem, z)
+    for kind in ("eq", "ineq"):
+        v, J = problem.constraint_values(z, kind)
+        names = [b.name for b in problem.blocks if b.kind == kind]
+        assert len(v) == sum(b.size for b in problem.blocks if b.kind == kind)
+        np.testing.assert_array_equal(v, np.concatenate([blocks[n][0] for n in names]))
+        np.testing.assert_array_equal(J, np.concatenate([blocks[n][1] for n in names]))
+
+
+# ------------------------------------------------------------------------------ structure
+
+# blocks by phase sequence, in the order add_defaults adds them; then, without a flight,
+# end_at_rest (if the task ends at rest) and end_angle (if it bounds the end angle)
+BLOCKS_BY_PHASES = {
+    "g": ["initial_state", "speed_limits", "grasp[g1]"],
+    "rg": ["initial_state", "speed_limits", "roll", "roll_landing", "roll_completed",
+           "grasp[g2]"],
+    "gf": ["initial_state", "speed_limits", "grasp[g1]", "release_goal", "catch"],
+    "grg": ["initial_state", "speed_limits", "grasp[g1]", "roll", "roll_landing",
+            "roll_completed", "grasp[g2]"],
+    "grf": ["initial_state", "speed_limits", "grasp[g1]", "roll", "release_goal", "catch"],
+}
+KINDS = {"initial_state": "eq", "speed_limits": "ineq", "grasp[g1]": "ineq",
+         "grasp[g2]": "ineq", "roll": "ineq", "roll_landing": "ineq", "roll_completed": "eq",
+         "release_goal": "eq",
+         "catch": "ineq", "end_at_rest": "eq", "end_angle": "ineq"}
+PHASE_OF = {"grasp[g1]": "g1", "grasp[g2]": "g2", "roll": "roll", "roll_landing": "roll",
+            "roll_completed": "roll",
+            "release_goal": "flight", "catch": "flight"}
+
+
+def expected_sizes(task, K, p):
+    """Block sizes in terms of knots K and samples per phase p (catch: its p-dependent part
+    only, p - 2 clearance rows; its constant part is checked by differences)."""
+    n_obs = len(task.obstacles)
+    # the roll's forces change fast: it has roll_rows_per_sample rows per sample interval
+    p_roll = (p - 1) * PLANNER_DEFAULTS.get("roll_rows_per_sample", 1) + 1
+    return {"initial_state": 2, "speed_limits": 2 * (K - 1),  # both signs, K - 1 velocity
+            "grasp[g1]": (6 + n_obs) * p, "grasp[g2]": (6 + n_obs) * p,  # knots (hull)
+            # the roll's psi bounds are left out at its first and last sample
+            "roll": (6 + n_obs) * p_roll - 4, "roll_completed": 1,
+            "roll_landing": 2,  # the landing edge's impulse inside the friction cone
+            "release_goal": 3,  # x, y, phi of the catch pose
+            "end_at_rest": 2, "end_angle": 2, "catch": p - 2}
+
+
+def test_paper_tasks_have_their_phases_and_knots():
+    got = {t: (LIB.tasks[t].phases, LIB.tasks[t].knots, LIB.tasks[t].mu_fixed)
+           for t in ("snatch", "throw", "roll", "rolling_throw")}
+    assert got == {"snatch": ("rg", 9, None), "throw": ("gf", 7, None),
+                   "roll": ("grg", 9, 1.5), "rolling_throw": ("grf", 9, None)}
+    assert LIB.tasks["roll"].objective == "impact_velocity"
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_blocks_per_phase_sequence(task):
+    t = LIB.tasks[task]
+    problem = build(t)
+    expected = list(BLOCKS_BY_PHASES[t.phases])
+    if not problem.has_flight and t.end_at_rest:
+        expected.append("end_at_rest")
+    if not problem.has_flight and t.theta_end is not None:
+        expected.append("end_angle")
+    assert [b.name for b in problem.blocks] == expected
+    for b in problem.blocks:
+        assert b.kind == KINDS[b.name], b
+        assert b.phase == PHASE_OF.get(b.name, ""), b
+        assert b.scale, b  # every block says what one unit of its values means
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_design_vector_and_bounds(task):
+    t = LIB.tasks[task]
+    problem = build(t)
+    keys = {"g": ["g1"], "rg": ["roll", "g2"], "gf": ["g1", "flight"],
+            "grg": ["g1", "roll", "g2"], "grf": ["g1", "roll", "flight"]}[t.phases]
+    assert problem.phase_keys == keys
+    assert problem.n == t.knots + len(keys) + (t.mu_fixed is None)
+    bounds = problem.bounds()
+    assert len(bounds) == problem.n
+    assert all(lo <= hi for lo, hi in bounds)
+    knots, dur, mu = problem.unpack(np.arange(problem.n, dtype=float))
+    assert list(knots) == list(range(t.knots))
+    assert list(dur) == keys
+    assert mu == (problem.n - 1 if t.mu_fixed is None else t.mu_fixed)
+
+
+@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("dK,dp", [(0, 0), (2, 0), (0, 7), (3, 11)])
+def test_block_sizes_follow_knots_and_samples(task, dK, dp):
+    t0 = LIB.tasks[task]
+    t = apply_overrides(t0, {"knots": t0.knots + dK, "samples": t0.samples + dp})
+    sizes = {b.name: b.size for b in build(t).blocks}
+    base = {b.name: b.size for b in build(t0).blocks}
+    want = expected_sizes(t, t.knots, t.samples)
+    for name, size in sizes.items():
+        if name == "catch":
+            # the touchdown rows do not depend on K or p; the clearance rows are p - 2
+            assert size - want["catch"] == base["catch"] - (t0.samples - 2)
+            assert size - want["catch"] > 0
+        else:
+            assert size == want[name], name
+
+
+# ---------------------------------------------------------------------- plans and verify
+
+@pytest.fixture(scope="module")
+def carry_plan():
+    p = plan(LIB, "carry", n_random=0)
+    assert p.success, p.message
+    return p
+
+
+@pytest.fixture(scope="module")
+def throw_plan():
+    p = plan(LIB, "throw", n_random=0)
+    assert p.success, p.message
+    return p
+
+
+@pytest.fixture(params=["carry", "throw"])
+def solved(request, carry_plan, throw_plan):
+    return {"carry": carry_plan, "throw": throw_plan}[request.param]
+
+
+def violated(result):
+    return [v["constraint"] for v in result["violations"]]
+
+
+def test_solved_plan_passes_verify(solved):
+    result = verify_plan(LIB, solved)
+    assert result["feasible"], result["violations"]
+    assert result["violations"] == []
+    assert result["density"] >= 4
+    assert solved.check["feasible"]
+    assert solved.solver["feasible_starts"] >= 1
+
+
+def test_solved_plan_fields(solved):
+    task = LIB.tasks[solved.task]
+    problem = build(task)
+    assert len(solved.knots) == task.knots
+    assert list(solved.durations) == problem.phase_keys
+    lo, hi = np.array(problem.bounds()).T
+    z = np.array(list(solved.knots) + list(solved.durations.values())
+                 + ([solved.mu] if problem.mu_free else []))
+    assert np.all(z >= lo - 1e-9) and np.all(z <= hi + 1e-9)
+    names = [ph["name"] for ph in solved.phases]
+    assert names == problem.phase_keys + ["hold"]
+    for a, b in zip(solved.phases, solved.phases[1:]):
+        assert a["end"] == pytest.approx(b["start"])
+    assert solved.arm.t[0] == 0.0
+    assert solved.arm.theta[0] == pytest.approx(task.initial_theta, abs=1e-9)
+    assert set(solved.arm.phase) == set(names)
+
+
+def _tamper_theta(p, phase, delta=0.01):
+    q = copy.deepcopy(p)
+    idx = np.nonzero(np.array(q.arm.phase) == phase)[0]
+    sel = idx[len(idx) // 3: 2 * len(idx) // 3]
+    assert len(sel) > 10
+    q.arm.theta[sel] += delta
+    return q
+
+
+def test_altered_arm_trajectory_is_rejected(solved):
+    result = verify_plan(LIB, _tamper_theta(solved, "g1"))
+    assert not result["feasible"]
+    assert "trajectory_matches_solution" in violated(result)
+    entry = result["violations"][violated(result).index("trajectory_matches_solution")]
+    assert entry["violation"] == pytest.approx(0.01, rel=1e-6)
+
+
+@pytest.mark.parametrize("k", [0, 3, -1])
+def test_altered_knot_is_rejected(solved, k):
+    q = copy.deepcopy(solved)
+    q.knots[k] += 0.01
+    result = verify_plan(LIB, q)
+    assert not result["feasible"]
+    assert "trajectory_matches_solution" in violated(result)
+
+
+def test_lowered_mu_is_rejected_by_a_cone(solved):
+    # min-mu plans sit on a friction cone: 10% less mu breaks one (the trajectory still
+    # matches its solution, so the dense re-check itself must find it)
+    q = copy.deepcopy(solved)
+    q.mu *= 0.9
+    result = verify_plan(LIB, q)
+    assert not result["feasible"]
+    assert "trajectory_matches_solution" not in violated(result)
+    assert any("cone" in name or "friction" in name for name in violated(result)), \
+        violated(result)
+
+
+def test_longer_flight_misses_the_catch(throw_plan):
+    q = copy.deepcopy(throw_plan)
+    q.durations["flight"] += 0.05  # the contact trajectory is unchanged
+    result = verify_plan(LIB, q)
+    assert not result["feasible"]
+    assert any(name.startswith("release_goal.") for name in violated(result)), \
+        violated(result)
+
+
+def test_end_angle_moved_is_rejected_by_recheck(carry_plan):
+    # a consistent tamper (solution and trajectory agree): move the last three knots, so
+    # the arm still ends at rest, but at 0.31 rad instead of the goal's 0.3 rad
+    problem = build("carry")
+    z = np.array(list(carry_plan.knots) + list(carry_plan.durations.values())
+                 + [carry_plan.mu])
+    assert recheck(problem, z)["feasible"]
+    z[problem.K - 3: problem.K] += 0.01
+    result = recheck(problem, z)
+    assert not result["feasible"]
+    assert violated(result) == ["end_angle"]
+    assert result["violations"][0]["violation"] == pytest.approx(0.01, rel=1e-6)
+
+
+@pytest.mark.parametrize("phase", ["flight", "hold"])
+def test_altered_flight_or_hold_trajectory_is_rejected(throw_plan, phase):
+    # after the contact phases the arm follows the catch (bang-bang) and then rests: those
+    # samples are part of what the executor streams, so they are checked too
+    result = verify_plan(LIB, _tamper_theta(throw_plan, phase))
+    assert not result["feasible"]
+    assert "trajectory_matches_solution" in violated(result)
+
+
+@pytest.mark.parametrize("field,delta", [("effort", 0.5), ("ddtheta", 0.5)])
+def test_altered_effort_or_acceleration_is_rejected(carry_plan, field, delta):
+    # the feed-forward torque (N m) is what the executor streams; ddtheta (rad/s^2) with it
+    q = copy.deepcopy(carry_plan)
+    getattr(q.arm, field)[100:200] += delta
+    result = verify_plan(LIB, q)
+    assert not result["feasible"]
+    assert "trajectory_matches_solution" in violated(result)
+
+
+def test_unsuccessful_plan_does_not_verify():
+    failed = Plan(task="carry", success=False, message="no plan")
+    assert not verify_plan(LIB, failed)["feasible"]
+
+
+# ----------------------------------------------------------------------------- bad input
+
+CARRY = LIB.tasks["carry"]
+
+BAD_REQUESTS = [
+    # (what, call, exception, message pattern)
+    ("unknown task", lambda: plan(LIB, "no_such_task"), KeyError,
+     r"unknown task 'no_such_task'; known: .*carry.*throw"),
+    ("unknown override field", lambda: apply_overrides(CARRY, {"bogus": 1}), ValueError,
+     r"override 'bogus': unknown field 'bogus' of Task; known: .*knots"),
+    ("unknown nested override", lambda: apply_overrides(CARRY, {"contact.bogus": 1}),
+     ValueError, r"unknown field 'bogus' of Contact"),
+    ("override of a plain value's field", lambda: apply_overrides(CARRY, {"knots.x": 1}),
+     ValueError, r"override 'knots.x'"),
+    ("override not a number", lambda: apply_overrides(CARRY, {"knots": "seven"}), ValueError,
+     r"override 'knots': expected a finite number"),
+    ("override not finite", lambda: apply_overrides(CARRY, {"initial_theta": float("nan")}),
+     ValueError, r"expected a finite number"),
+    ("knots < 4", lambda: plan(LIB, "carry", {"knots": 3}, n_random=0), ValueError,
+     r"n_knots must be an integer >= 4"),
+    ("knots not an integer", lambda: plan(LIB, "carry", {"knots": 6.5}, n_random=0),
+     ValueError, r"n_knots must be an integer"),
+    ("zero duration", lambda: plan(LIB, "carry", {"durations": (("g1", (0.0, 0.0)),)},
+                                   n_random=0),
+     ValueError, r"duration bounds of phase g1 must satisfy 0 < min <= max"),
+    ("inverted durations", lambda: plan(LIB, "carry", {"durations": (("g1", (1.0, 0.5)),)},
+                                        n_random=0),
+     ValueError, r"duration bounds of phase g1"),
+    ("samples < 2", lambda: plan(LIB, "carry", {"samples": 1}, n_random=0), ValueError,
+     r"samples must be an integer >= 2"),
+    ("unsupported phases", lambda: plan(LIB, "carry", {"phases": "gg"}, n_random=0),
+     ValueError, r"phase sequence 'gg' is not supported"),
+    ("unknown planner option", lambda: plan(LIB, "carry", n_random=0,
+                                            options={"max_iter": 10}),
+     ValueError, r"unknown planner option 'max_iter'; known: .*maxiter"),
+    ("unknown option, problem", lambda: check_options({"bogus": 1}), ValueError,
+     r"unknown planner option 'bogus'"),
+    ("overrides on a sequence", lambda: plan(LIB, "demo", {"knots": 7}), ValueError,
+     r"'demo' is a sequence"),
+    ("sparse re-check", lambda: recheck(build("carry"), design_points(build("carry"))[0],
+                                        density=2),
+     ValueError, r"density must be >= 4"),
+]
+
+
+@pytest.mark.parametrize("what,call,exc,pattern", BAD_REQUESTS,
+                         ids=[b[0] for b in BAD_REQUESTS])
+def test_bad_request_raises(what, call, exc, pattern):
+    with pytest.raises(exc, match=pattern):
+        call()
+
+
+def test_fixed_duration_plans():
+    # 0 < min <= max is accepted by the problem, so min == max must plan (or fail cleanly)
+    p = plan(LIB, "carry", {"durations": (("g1", (1.0, 1.0)),)}, n_random=0)
+    assert isinstance(p, Plan)
+    if p.success:
+        assert p.durations["g1"] == pytest.approx(1.0, abs=1e-9)
+
+
+UNREACHABLE = [
+    # (task, overrides, a constraint the failure message must name)
+    ("carry", {"theta_end": (3.5, 3.5)}, "end_angle"),  # beyond the joint limit, 3 rad
+    # the catch at the far (-x) end of the top face, 1.2 m from the palm it leaves
+    ("throw", {"goal.surface": "top", "goal.s": 0.05}, "release_goal"),
+]
+
+
+@pytest.mark.parametrize("task,overrides,constraint", UNREACHABLE,
+                         ids=[u[0] for u in UNREACHABLE])
+def test_unreachable_goal_is_an_unsuccessful_plan(task, overrides, constraint):
+    p = plan(LIB, task, overrides, n_random=0)
+    assert isinstance(p, Plan)
+    assert not p.success
+    assert p.arm is None and p.object is None
+    assert re.match(r"no feasible plan in \d+ starts; closest start \d+: \S+ violated by ",
+                    p.message)
+    assert not p.check["feasible"]
+    # the message names the first few violations; the check has them all
+    names = violated(p.check)
+    assert names[0] in p.message
+    assert any(n.startswith(constraint) for n in names), names
+    assert all(v["violation"] > v["tolerance"] for v in p.check["violations"])
+    assert p.solver["starts"] >= 1 and p.solver["feasible_starts"] == 0
+
+
+# ---------------------------------------------------------------------------- plan files
+
+def test_plan_file_round_trip(carry_plan, tmp_path):
+    path = carry_plan.save(tmp_path / "sub" / "carry.plan.json")
+    loaded = Plan.load(path)
+    assert json.loads(path.read_text())["schema"] == SCHEMA
+    assert _plain(loaded.to_dict()) == _plain(carry_plan.to_dict())
+    np.testing.assert_array_equal(loaded.arm.theta, carry_plan.arm.theta)
+    np.testing.assert_array_equal(loaded.object.phi, carry_plan.object.phi)
+    assert loaded.arm.phase == carry_plan.arm.phase
+    assert verify_plan(LIB, loaded)["feasible"]
+
+
+def test_plan_file_keys(carry_plan):
+    d = carry_plan.to_dict()
+    assert list(d) == ["schema", "task", "success", "message", "spec", "solution", "phases",
+                       "solver", "check", "goal", "parts", "arm_trajectory",
+                       "object_trajectory"]
+    assert set(d["solution"]) == {"knots", "durations", "mu"}
+    assert set(d["arm_trajectory"]) == {"t", "theta", "dtheta", "ddtheta", "effort", "phase"}
+    assert set(d["object_trajectory"]) == {"t", "x", "y", "phi", "dx", "dy", "dphi", "mode"}
+
+
+@pytest.mark.parametrize("content,pattern", [
+    ({"task": "carry"}, r"not a dynmanip plan file: schema None, expected 'dynmanip\.plan/1'"),
+    ({"schema": "dynmanip.plan/0", "task": "carry"}, r"schema 'dynmanip\.plan/0'"),
+    ("not json {", r"not valid JSON"),
+])
+def test_loading_a_non_plan_file_raises(tmp_path, content, pattern):
+    path = tmp_path / "other.json"
+    path.write_text(content if isinstance(content, str) else json.dumps(content))
+    with pytest.raises(ValueError, match=pattern):
+        Plan.load(path)
+
+
+def test_failed_plan_file_round_trip(tmp_path):
+    # its NaN mu is written as null and must come back as NaN
+    failed = Plan(task="carry", success=False, message="no feasible plan")
+    loaded = Plan.load(failed.save(tmp_path / "failed.json"))
+    assert _plain(loaded.to_dict()) == _plain(failed.to_dict())
+
+
+# ---------------------------------------------------------------------- dynmanip plan CLI
+
+def test_cli_plan_writes_plan_and_figure(tmp_path, capsys, monkeypatch):
+    from dynmanip_core import planner
+    from dynmanip_ros.cli import main
+    # a fresh process has no memoised plans (planner._CACHE, if any): nor does this test
+    monkeypatch.setattr(planner, "_CACHE", {}, raising=False)
+    out, png = tmp_path / "carry.json", tmp_path / "carry.png"
+    assert main(["plan", "carry", "-o", str(out), "--plot", str(png)]) == 0
+    text = capsys.readouterr().out
+    saved = Plan.load(out)
+    assert saved.success and saved.task == "carry"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    lines = text.splitlines()
+    starts = [ln for ln in lines if re.match(r"\s+start\s+\d+ \(\w+\s*\) iterations", ln)]
+    assert len(starts) == saved.solver["starts"] >= 2
+    for ln in starts:
+        assert re.search(r"mu \d+\.\d{4}\s+feasible (yes|no)\s+\d+\.\d+ s$", ln), ln
+    summary = [ln for ln in lines if ln.startswith("carry: feasible plan, mu ")]
+    assert len(summary) == 1
+    assert f"{saved.solver['iterations']} iterations" in summary[0]
+    assert f"wrote {out}" in lines and f"wrote {png}" in lines
+
+
+@pytest.mark.parametrize("args,pattern", [
+    (["--set", "knots"], r"--set 'knots': expected KEY=VALUE"),
+    (["--set", "knots=[7"], r"is not a number or JSON value"),
+    (["--set", "bogus=1"], r"unknown field 'bogus'"),
+    (["--set", "knots=3"], r"n_knots must be an integer >= 4"),
+])
+def test_cli_plan_bad_set_exits_2(tmp_path, capsys, args, pattern):
+    from dynmanip_ros.cli import main
+    out = tmp_path / "x.json"
+    assert main(["plan", "carry", "-o", str(out)] + args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dynmanip plan: error: ")
+    assert re.search(pattern, err), err
+    assert not out.exists()
+
+
+def test_cli_plan_unknown_task_exits_2(tmp_path, capsys):
+    from dynmanip_ros.cli import main
+    assert main(["plan", "no_such_task", "-o", str(tmp_path / "x.json")]) == 2
+    assert "unknown task 'no_such_task'" in capsys.readouterr().err
