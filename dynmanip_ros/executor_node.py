@@ -43,6 +43,8 @@ from .queues import take_pending
 from .params import EXECUTOR, ParamCache, declare_config_dir, load_node_defaults
 from .spin import spin_node
 
+RELEASE_WINDOW = 0.01  # s, see _judge
+
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
 COMMAND_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -384,7 +386,12 @@ class ExecutorNode(Node):
         dist, dang = pose_error(run.final_pose, run.goal)
         ok_pos = dist <= self.p["goal_tolerance_position"]
         ok_ang = abs(dang) <= self.p["goal_tolerance_angle"]
-        slipped = [m for m in run.modes if "slip" in str(m[1])]
+        # a slip is a failure, except a grazing one within RELEASE_WINDOW of a planned
+        # release: there the brake's torque lag lets the normal force vanish a moment before
+        # the palm falls away (the goal check below still judges the outcome)
+        releases = self.infos.get(run.plan_stamp, {}).get("releases", [])
+        slipped = [m for m in run.modes if "slip" in str(m[1])
+                   and not any(abs(float(m[0]) - r) <= RELEASE_WINDOW for r in releases)]
         if ok_pos and ok_ang and settled and not slipped:
             self._finish(run, True, f"object at the goal: {dist * 100:.2f} cm, "
                                     f"{math.degrees(dang):+.2f} deg", dist, dang)

@@ -289,7 +289,12 @@ class PlannerNode(Node):
                 "duration": result.arm.duration, "goal_pose": goal,
                 "phases": [p.get("name", p.get("mode", "")) if isinstance(p, dict) else str(p)
                            for p in (result.phases or [])],
-                "parts": list(result.parts or []), "points": len(traj.points)}
+                "parts": list(result.parts or []), "points": len(traj.points),
+                # planned release instants (a contact phase handing over to flight)
+                "releases": [float(a["end"]) for a, b in zip(result.phases or [],
+                                                             (result.phases or [])[1:])
+                             if isinstance(a, dict) and isinstance(b, dict)
+                             and a.get("mode") != "flight" and b.get("mode") == "flight"]}
         self.trajectory_pub.publish(traj)
         if result.object is not None and len(result.object.t):
             self.path_pub.publish(cv.object_to_path(result.object, stamp, frame))
