@@ -45,6 +45,7 @@ def plot_plan(plan, library, path, n_frames: int = 8):
     ax1.axhline(-peak, color="C0", ls="--", lw=0.8)
     ax1.set_ylabel("torque, N m")
     ax1.set_xlabel("t, s")
+    ax1.tick_params(labelbottom=True)  # the shared third axis is replaced by the strip
     ax1.legend(fontsize=7)
     # snapshot strip: frames side by side, each in world coordinates, shifted in x
     ax2.remove()
