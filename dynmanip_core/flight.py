@@ -52,6 +52,16 @@ def roll_release_state(theta, dtheta, P_L, r_L, psi_total_L, dpsi):
     return x, v, theta + psi_total_L, omega
 
 
+def release_state(release):
+    """World state at release from a contact record: ("roll", theta, dtheta, psi, dpsi,
+    RollGeometry) or ("grasp", theta, dtheta, edge_contact dict with c_L, phi_L)."""
+    if release[0] == "roll":
+        _, th, dth, psi, dpsi, geom = release
+        return roll_release_state(th, dth, geom.P, geom.r_L(psi), geom.beta + psi, dpsi)
+    _, th, dth, g = release
+    return grasp_release_state(th, dth, g["c_L"], g["phi_L"])
+
+
 def ballistic_landing_time(x0, v0, point, normal):
     """First t > 0 at which a point thrown from x0 with v0 reaches the line through
     ``point`` with unit ``normal`` (coming from the normal side), or None.

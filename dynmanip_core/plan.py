@@ -151,7 +151,7 @@ class Plan:
     def save(self, path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(_plain(self.to_dict()), indent=1))
+        path.write_text(json.dumps(plain(self.to_dict()), indent=1))
         return path
 
     @classmethod
@@ -181,19 +181,22 @@ class Plan:
         return cls.from_dict(d)
 
 
-def _plain(x):
-    """Make numpy scalars/arrays JSON-serialisable; NaN becomes null."""
+def plain(x, digits=None):
+    """Make numpy scalars/arrays JSON-serialisable; NaN and inf become null; floats are
+    rounded to ``digits`` decimals if given (compact one-line messages)."""
     if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
+        return {str(k): plain(v, digits) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
+        return [plain(v, digits) for v in x]
     if isinstance(x, np.ndarray):
-        return _plain(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return None if not np.isfinite(v) else v
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.bool_):
+        return plain(x.tolist(), digits)
+    if isinstance(x, (bool, np.bool_)):
         return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        if not np.isfinite(v):
+            return None
+        return v if digits is None else round(v, digits)
     return x

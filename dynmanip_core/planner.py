@@ -17,7 +17,7 @@ from scipy.optimize import least_squares, minimize
 
 from .bspline import UniformCubicBSpline
 from .contact import pose_on_surface
-from .flight import bang_bang_profile, flight_state, grasp_release_state, roll_release_state
+from .flight import bang_bang_profile, flight_state, release_state
 from .kinematics import point_acceleration, point_position, point_velocity
 from .model import GRAVITY, Carry, Contact, Library, Task, rot
 from .motor import inverse_dynamics, object_torque
@@ -457,13 +457,8 @@ def build_plan(problem: ManipulationProblem, z, solver: dict, check: dict) -> Pl
     goal = {}
     if problem.has_flight:
         tf = float(dur["flight"])
-        if release[0] == "roll":
-            _, th_r, dth_r, psi_r, dpsi_r, geom = release
-            x0, v0, phi0, w0 = roll_release_state(th_r, dth_r, geom.P, geom.r_L(psi_r),
-                                                  geom.beta + psi_r, dpsi_r)
-        else:
-            _, th_r, dth_r, g = release
-            x0, v0, phi0, w0 = grasp_release_state(th_r, dth_r, g["c_L"], g["phi_L"])
+        th_r, dth_r = release[1], release[2]
+        x0, v0, phi0, w0 = release_state(release)
         n = max(2, int(math.ceil(tf / SAMPLE_DT)) + 1)
         ts = np.linspace(0.0, tf, n)[1:]
         if problem.catch is not None:

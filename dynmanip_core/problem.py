@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bspline import UniformCubicBSpline
+from .config import phase_keys
 from .contact import edge_contact, flush_angle, pose_on_surface, roll_bounds
 from .model import GRAVITY, Arm, CatchGoal, RigidObject, StateGoal, Task
 
@@ -135,12 +136,7 @@ def parse_phases(phases: str):
     if phases not in SUPPORTED_PHASES:
         raise ValueError(f"phase sequence {phases!r} is not supported; use one of "
                          f"{', '.join(SUPPORTED_PHASES)}")
-    keys = []
-    for letter in phases:
-        if letter == "g":
-            keys.append("g2" if "roll" in keys else "g1")
-        elif letter == "r":
-            keys.append("roll")
+    keys = [k for k in phase_keys(phases) if k != "flight"]
     return keys, phases.endswith("f")
 
 

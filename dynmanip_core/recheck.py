@@ -12,8 +12,7 @@ import numpy as np
 
 from .bspline import UniformCubicBSpline
 from .contact import grasp_margins, point_margins
-from .flight import bang_bang, bang_bang_profile, flight_state, grasp_release_state, \
-    roll_release_state
+from .flight import bang_bang, bang_bang_profile, flight_state, release_state
 from .kinematics import point_acceleration, point_position
 from .model import GRAVITY, cross2, perp, rot
 from .motor import inverse_dynamics, object_torque
@@ -174,13 +173,8 @@ def recheck(problem, z, density: int = 4) -> dict:
         add("end_angle", max(task.theta_end[0] - thT, thT - task.theta_end[1]), "angle")
 
     if problem.has_flight:
-        if release[0] == "roll":
-            _, th_r, dth_r, psi_r, dpsi_r, geom = release
-            x0, v0, phi0, w0 = roll_release_state(th_r, dth_r, geom.P, geom.r_L(psi_r),
-                                                  geom.beta + psi_r, dpsi_r)
-        else:
-            _, th_r, dth_r, g = release
-            x0, v0, phi0, w0 = grasp_release_state(th_r, dth_r, g["c_L"], g["phi_L"])
+        th_r, dth_r = release[1], release[2]
+        x0, v0, phi0, w0 = release_state(release)
         tf = float(dur["flight"])
         xf, vf, phif, wf = flight_state(x0, v0, phi0, w0, tf)
         state = {"x": xf[0], "y": xf[1], "phi": phif, "dx": vf[0], "dy": vf[1], "dphi": wf}

@@ -32,7 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from dynmanip_core.execution import Setpoint
 from dynmanip_core.model import rot
-from dynmanip_core.plan import ArmTrajectory
+from dynmanip_core.plan import ArmTrajectory, plain
 
 LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
@@ -65,26 +65,9 @@ def duration_s(d) -> float:
     return int(d.sec) + int(d.nanosec) * 1e-9
 
 
-def _plain(x):
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _plain(x.tolist())
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        v = float(x)
-        return round(v, 9) if math.isfinite(v) else None
-    return x
-
-
 def json_line(obj) -> str:
     """One line of JSON (numpy values made plain, NaN/inf as null)."""
-    return json.dumps(_plain(obj), separators=(",", ":"), allow_nan=False)
+    return json.dumps(plain(obj, digits=9), separators=(",", ":"), allow_nan=False)
 
 
 def string_msg(obj) -> String:

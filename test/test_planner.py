@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 from dynmanip_core.config import load_library
-from dynmanip_core.plan import SCHEMA, Plan, _plain
+from dynmanip_core.plan import SCHEMA, Plan, plain
 from dynmanip_core.planner import apply_overrides, initial_guesses, plan, verify_plan
 from dynmanip_core.problem import PLANNER_DEFAULTS, ManipulationProblem, check_options
 from dynmanip_core.recheck import recheck
@@ -572,7 +572,7 @@ def test_plan_file_round_trip(carry_plan, tmp_path):
     path = carry_plan.save(tmp_path / "sub" / "carry.plan.json")
     loaded = Plan.load(path)
     assert json.loads(path.read_text())["schema"] == SCHEMA
-    assert _plain(loaded.to_dict()) == _plain(carry_plan.to_dict())
+    assert plain(loaded.to_dict()) == plain(carry_plan.to_dict())
     np.testing.assert_array_equal(loaded.arm.theta, carry_plan.arm.theta)
     np.testing.assert_array_equal(loaded.object.phi, carry_plan.object.phi)
     assert loaded.arm.phase == carry_plan.arm.phase
@@ -605,7 +605,7 @@ def test_failed_plan_file_round_trip(tmp_path):
     # its NaN mu is written as null and must come back as NaN
     failed = Plan(task="carry", success=False, message="no feasible plan")
     loaded = Plan.load(failed.save(tmp_path / "failed.json"))
-    assert _plain(loaded.to_dict()) == _plain(failed.to_dict())
+    assert plain(loaded.to_dict()) == plain(failed.to_dict())
 
 
 # ---------------------------------------------------------------------- dynmanip plan CLI
