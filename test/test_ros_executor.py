@@ -178,7 +178,10 @@ def test_the_tracking_watchdog_aborts_and_reports(suite, library):
         set_param(suite, "executor", "feedforward", True)
     assert not result["success"]
     assert "exceeds tracking_error_limit 0.001 rad" in result["reason"]
-    diag = client.wait_diag(EXECUTOR, lambda d: d[1] == "error" and "FAILED" in d[2], 5.0)
+    # this run's report, not a stale one of the run before it (pre-empted in another test)
+    tag = f"run {msg['run']} "
+    diag = client.wait_diag(EXECUTOR, lambda d: d[1] == "error" and "FAILED" in d[2]
+                            and tag in d[2], 5.0)
     assert diag is not None and "tracking error" in diag[2]
     # and the executor still serves
     reset(client)
