@@ -3,6 +3,10 @@
     dynmanip simulate PLAN.json [--mu-true MU] [--settle S] [--plot FILE]
         replay a plan file with the true friction coefficient and say whether the object
         reached the plan's goal (exit status 0 if it did, 1 if not);
+    dynmanip simulate PLAN.json --tolerance [--frequency F] [--amplitudes A,B,...]
+        how much tracking error the plan tolerates: replay it with a smooth arm disturbance
+        of growing amplitude (0.1 to 20 mrad, at F Hz, default 4) and report the largest at
+        which the object still reaches the goal (dynmanip_core.robustness);
     dynmanip simulate [--swing ACCEL] [--object NAME] [--surface NAME] [--position S]
                       [--duration S] [--mu-true MU] [--plot FILE]
         swing the configured arm from rest at theta = 0 with constant angular acceleration
@@ -43,6 +47,22 @@ def _finite(text):
     return value
 
 
+def _amplitudes(text):
+    values = []
+    for item in text.split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item!r} in {text!r} is not a number") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"{item!r} in {text!r} must be a positive "
+                                             f"number of mrad")
+        values.append(value * 1e-3)
+    if values != sorted(values):
+        raise argparse.ArgumentTypeError(f"amplitudes {text!r} must be in ascending order")
+    return tuple(values)
+
+
 def register(subparsers):
     p = subparsers.add_parser(
         "simulate", help="replay a plan, or swing the arm with an object, in the simulator",
@@ -67,6 +87,14 @@ def register(subparsers):
                    help="with PLAN: time the arm is held after the plan ends, s (default 1)")
     p.add_argument("--dt", type=_positive, metavar="S", default=1e-3,
                    help="simulator step, s (default 0.001)")
+    p.add_argument("--tolerance", action="store_true",
+                   help="with PLAN: find the largest tracking error (a smooth arm "
+                        "disturbance) at which the object still reaches the goal")
+    p.add_argument("--frequency", type=_positive, metavar="F", default=None,
+                   help="with --tolerance: frequency of the disturbance, Hz (default 4)")
+    p.add_argument("--amplitudes", type=_amplitudes, metavar="A,B,...", default=None,
+                   help="with --tolerance: peak disturbances to try, mrad, ascending "
+                        "(default 0.1,0.2,0.5,1,2,5,10,20)")
     p.add_argument("--plot", metavar="FILE", default=None, help="write a PNG figure")
     p.add_argument("--config", metavar="DIR", default=None,
                    help="config folder (default: the package's config/)")
@@ -113,13 +141,22 @@ def run(args) -> int:
         for flag in ("swing", "object", "position", "duration"):
             if getattr(args, flag) is not None:
                 raise UsageError(f"--{flag} applies to the built-in swing, not to a plan replay")
+        for flag in ("frequency", "amplitudes"):
+            if getattr(args, flag) is not None and not args.tolerance:
+                raise UsageError(f"--{flag} applies to --tolerance")
+        if args.tolerance:
+            if args.plot:
+                raise UsageError("--plot applies to a plain replay, not to --tolerance")
+            return _run_tolerance(args)
         return _run_plan(args)
+    for flag in ("tolerance", "frequency", "amplitudes"):
+        if getattr(args, flag) not in (None, False):
+            raise UsageError(f"--{flag} needs a PLAN to replay")
     return _run_swing(args)
 
 
-def _run_plan(args) -> int:
+def _load_plan(args):
     from .plan import Plan
-    from .simulator import replay_plan
     library = _library(args.config)
     try:
         plan = Plan.load(args.plan)
@@ -127,6 +164,43 @@ def _run_plan(args) -> int:
         raise UsageError(f"plan file {args.plan!r} not found") from None
     except (ValueError, KeyError) as exc:
         raise UsageError(f"{args.plan}: not a usable plan file ({exc})") from None
+    if plan.arm is None:
+        raise UsageError(f"{args.plan}: the plan has no arm trajectory ({plan.message})")
+    return library, plan
+
+
+def _run_tolerance(args) -> int:
+    import time
+
+    from .robustness import DEFAULT_AMPLITUDES, DEFAULT_FREQUENCY, tracking_tolerance
+    library, plan = _load_plan(args)
+    mu_true = _mu_true(args, library)
+    freq = DEFAULT_FREQUENCY if args.frequency is None else args.frequency
+    print(f"plan {plan.task!r} (planned mu {plan.mu:.4g}): tracking tolerance with mu_true "
+          f"{mu_true:g}, disturbance at {freq:g} Hz")
+    t_start = time.perf_counter()
+
+    def progress(row):
+        worst = max(row, key=lambda r: (not r.reached, r.position_error))
+        print(f"  {row[0].amplitude * 1e3:6.2f} mrad: {sum(r.reached for r in row)} of "
+              f"{len(row)} phases reach the goal; worst position error "
+              f"{worst.position_error * 1e3:.1f} mm, angle error "
+              f"{math.degrees(worst.angle_error):.2f} deg  "
+              f"({time.perf_counter() - t_start:.1f} s)", flush=True)
+
+    try:
+        result = tracking_tolerance(plan, library, mu_true, amplitudes=args.amplitudes
+                                    or DEFAULT_AMPLITUDES, frequency=freq,
+                                    progress=progress, settle=args.settle, dt=args.dt)
+    except ValueError as exc:
+        raise UsageError(f"{args.plan}: {exc}") from None
+    print(result.summary())
+    return 0 if result.tolerated is not None else 1
+
+
+def _run_plan(args) -> int:
+    from .simulator import replay_plan
+    library, plan = _load_plan(args)
     mu_true = _mu_true(args, library)
     try:
         result = replay_plan(plan, library, mu_true, settle=args.settle, dt=args.dt)

@@ -1469,7 +1469,7 @@ def _first_unplanned(events, planned, sim_result):
 
 
 def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None,
-                **kw) -> ReplayResult:
+                arm_offset=None, **kw) -> ReplayResult:
     """Replay ``plan.arm`` in the simulator with the true friction coefficient and judge it.
 
     The arm follows the plan and is then held at its last angle, at rest, for ``settle`` s.
@@ -1479,6 +1479,9 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
     first unplanned event: a slip, an unexpected flight or roll, a landing on a world surface,
     a missed catch.  ``world_surfaces`` default to the task's obstacles (e.g. the table a
     snatched object starts on) and those of ``library.world``, if it has any.
+    ``arm_offset``, a callable t -> (dtheta, d dtheta/dt, d2 dtheta/dt2) in rad, rad/s,
+    rad/s^2, is added to the planned arm motion while it runs (a tracking error; see
+    :mod:`dynmanip_core.robustness`); it should vanish at the plan's ends.
     """
     if plan.arm is None:
         raise ValueError(f"plan {plan.task!r} has no arm trajectory (planning failed: "
@@ -1509,6 +1512,9 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
         if t >= t_last:
             return th_last, 0.0, 0.0
         th, dth, ddth, _ = traj.sample(t)
+        if arm_offset is not None:
+            d0, d1, d2 = arm_offset(t)
+            return float(th) + d0, float(dth) + d1, float(ddth) + d2
         return float(th), float(dth), float(ddth)
 
     res = simulate(library.arm, obj, mu_true, task.contact, motion, t_last + settle, dt=dt,
