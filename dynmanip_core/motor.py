@@ -60,7 +60,14 @@ class MotorState:
         return (drive - m.coulomb * sgn) / self.inertia
 
     def step(self, tau_cmd, dt, tau_obj=0.0):
-        """Advance by dt (semi-implicit Euler); returns the angular acceleration used."""
+        """Advance by dt; returns the angular acceleration used.
+
+        The torque loop's state is advanced first (exactly, for the command held over the
+        step), then the arm moves with the acceleration ``dd`` that torque gives, held over
+        the step: dtheta += dd dt, theta += dtheta dt + dd dt^2 / 2.  That is the motion the
+        object simulator is handed for the same step (theta, dtheta at its start and a
+        constant dd), so arm and object agree; a first-order position update would run
+        ahead of it by dtheta dt / 2 every step (0.75 mrad at 1.5 rad/s and 1 ms)."""
         m = self.motor
         tau_cmd = float(saturate(m, tau_cmd))
         if m.torque_lag > 0:
@@ -70,10 +77,14 @@ class MotorState:
         dd = self.acceleration(self.tau_act, tau_obj)
         new_dtheta = self.dtheta + dd * dt
         if self.dtheta != 0.0 and np.sign(new_dtheta) != np.sign(self.dtheta):
-            # Coulomb friction cannot reverse the motion within a step: stop at zero.
+            # Coulomb friction cannot reverse the motion within a step: stop at zero, at
+            # t_stop = -dtheta / dd, and stay there for the rest of the step.
             drive = self.tau_act - tau_obj
             if abs(drive) <= m.coulomb:
-                new_dtheta = 0.0
-        self.theta += new_dtheta * dt
+                t_stop = -self.dtheta / dd
+                self.theta += self.dtheta * t_stop + 0.5 * dd * t_stop ** 2
+                self.dtheta = 0.0
+                return dd
+        self.theta += self.dtheta * dt + 0.5 * dd * dt * dt
         self.dtheta = new_dtheta
         return dd

@@ -164,19 +164,23 @@ def test_ideal_motor_reproduces_tau_over_J():
         assert ms.step(tau, dt) == pytest.approx(tau / J, rel=1e-15)
     t = 1000 * dt
     assert ms.dtheta == pytest.approx(tau / J * t, rel=1e-12)
-    # position: 0.5 a t^2 up to the integrator's first-order term (|err| <= a t dt)
-    assert abs(ms.theta - 0.5 * tau / J * t ** 2) <= tau / J * t * dt
+    # position: exactly 0.5 a t^2 (the step holds the acceleration; no first-order lead)
+    assert ms.theta == pytest.approx(0.5 * tau / J * t ** 2, rel=1e-12)
 
 
-def test_ideal_motor_position_converges_first_order():
-    errs = []
-    for dt in (4e-3, 2e-3, 1e-3):
-        ms = MotorState(make_motor(), 0.5)
-        n = int(round(1.0 / dt))
-        for _ in range(n):
-            ms.step(-2.0, dt)
-        errs.append(abs(ms.theta - 0.5 * (-2.0 / 0.5) * 1.0 ** 2))
-    assert 1.8 < errs[0] / errs[1] < 2.2 and 1.8 < errs[1] / errs[2] < 2.2
+@pytest.mark.parametrize("dt", [4e-3, 1e-3])
+def test_ideal_motor_moves_as_the_object_simulator_is_told(dt):
+    """Each step moves the arm by dtheta dt + dd dt^2 / 2 with the dd it returns: the arm
+    motion the drive hands the object simulator for that step, so both agree on where the
+    arm is (a semi-implicit Euler update would lead it by dtheta dt / 2 per step)."""
+    ms = MotorState(make_motor(viscous=0.4), 0.5, dtheta=0.7)
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        th0, dth0 = ms.theta, ms.dtheta
+        dd = ms.step(rng.normal(0.0, 3.0), dt)
+        assert ms.dtheta == pytest.approx(dth0 + dd * dt, rel=1e-14, abs=1e-15)
+        assert ms.theta == pytest.approx(th0 + dth0 * dt + 0.5 * dd * dt ** 2, rel=1e-14,
+                                         abs=1e-15)
 
 
 @pytest.mark.parametrize("lag", [0.002, 0.01, 0.05])
@@ -237,8 +241,8 @@ def test_coulomb_braking_stops_without_reversing(v0):
     np.testing.assert_allclose(speeds[moving], v0 - np.sign(v0) * tc / J * t[moving], atol=1e-9)
     assert np.all(speeds[t > t_stop + 2 * dt] == 0.0)  # stopped, and stays stopped
     assert np.all(np.sign(speeds[speeds != 0]) == np.sign(v0))
-    # distance: v0^2 J / (2 tau_c) up to O(dt)
-    assert abs(ms.theta - np.sign(v0) * v0 ** 2 * J / (2 * tc)) < abs(v0) * 2 * dt
+    # distance: v0^2 J / (2 tau_c), exactly (constant deceleration, stopped at t_stop)
+    assert ms.theta == pytest.approx(np.sign(v0) * v0 ** 2 * J / (2 * tc), rel=1e-9)
 
 
 def test_viscous_decay():
