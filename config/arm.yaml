@@ -69,4 +69,11 @@ arm:
     max_speed: 10.0  # rad/s  # assumption: about 1.6 rev/s
     viscous: 0.3  # N m s/rad  # assumption: bearing and eddy-current damping
     coulomb: 2.0  # N m  # assumption: bearing and seal friction, about 1.3 % of peak torque
-    torque_lag: 0.004  # s  # assumption: torque-loop time constant of the drive
+    # assumption: the drive's torque (current) loop settles like a first-order lag of 1 ms.
+    # Servo drives close the current loop in under a millisecond (e.g. Moog's MSD servo drive
+    # manual asks of a "moderate" current-controller tuning a current control time under
+    # 1 ms with under 5 % overshoot), so 1 ms is on the slow side.  It matters: a plan that
+    # releases the object by braking (the rolling throw) meets a lagging torque at the
+    # release; executed on the simulated drive the cube lands 3 mm from its goal with a 1 ms
+    # lag, 10 mm with 2 ms and 17 mm with 4 ms (docs/design-notes.md, "Torque lag").
+    torque_lag: 0.001  # s

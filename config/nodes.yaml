@@ -6,7 +6,7 @@
 # in its table is refused.  Floats are written as floats (a float parameter refuses an int).
 #
 # The drive gains and the streaming figures are assumptions of this simulation, chosen for the
-# default arm of config/arm.yaml (J_total = 0.748 kg m^2, torque-loop lag 4 ms).
+# default arm of config/arm.yaml (J_total = 0.748 kg m^2, torque-loop lag 1 ms).
 
 planner:
   ros__parameters:
@@ -54,7 +54,8 @@ nsk_driver:
     timer_period: 0.002  # s: the servo timer; each call catches the simulation up to the clock
     max_catch_up: 0.5  # s: longer stalls are skipped, not replayed
     # PD gains: natural frequency 60 rad/s, damping 0.8 with J_total = 0.748 kg m^2
-    # (kp = J w^2, kd = 2 zeta J w); stable with the 4 ms torque lag (kd > lag * kp).
+    # (kp = J w^2, kd = 2 zeta J w); stable with the 1 ms torque lag (kd > lag * kp), and
+    # still with a 4 ms one.
     kp: 2700.0  # N m/rad
     kd: 72.0  # N m s/rad
     # The "true" motor: nominal (arm.yaml) times these factors.

@@ -269,8 +269,14 @@ class CommandSchedule:
     def setpoints(self, t_from: float, t_to: float, period: float, lag: float = 0.0):
         """The setpoints stamped in [t_from, t_to]: each segment on its own grid
         t0 + k period (a segment ends where the next begins), plus the chain's end point.
-        With ``lag`` (s) > 0 the feed-forward is sampled lag ahead within its segment
-        (compensating a first-order torque loop of that time constant)."""
+
+        With ``lag`` (s) > 0 the feed-forward is sampled lag ahead within its segment,
+        compensating a first-order torque loop of that time constant, but never across a
+        step of the motion (:attr:`~dynmanip_core.plan.ArmTrajectory.steps`, e.g. the brake
+        that releases a thrown object): a step is commanded at its own time, from a pair of
+        setpoints on its two sides, so the drive's interpolation keeps it a step.  (Sampled
+        ahead, the torque would start to fall a lag before the plan lets go of the object.)
+        """
         out = []
         n = len(self.segments)
         for i, (t0, traj, _) in enumerate(self.segments):
@@ -280,21 +286,34 @@ class CommandSchedule:
             if lo > hi:
                 continue
             k = math.ceil((lo - t0) / period - 1e-9)
+            times = []
             while True:
                 t = t0 + k * period
                 if t > hi + 1e-12 or (not last and t >= t1 - 1e-12):
                     break
-                out.append(self._setpoint(t0, traj, t, lag))
+                times.append(t)
                 k += 1
+            steps = t0 + traj.steps
+            kk = np.searchsorted(traj.t, traj.steps)
+            sides = np.concatenate([steps, t0 + traj.t[np.minimum(kk + 1, len(traj.t) - 1)]])
+            times.extend(float(b) for b in sides
+                         if lo <= b <= hi and (last or b < t1 - 1e-12))
+            times = sorted(set(times))
+            out.extend(self._setpoint(t0, traj, t, lag, steps) for t in times)
             if last and t_from <= t1 <= t_to and (not out or out[-1].t < t1 - 1e-9):
-                out.append(self._setpoint(t0, traj, t1, lag))
+                out.append(self._setpoint(t0, traj, t1, lag, steps))
         return out
 
     @staticmethod
-    def _setpoint(t0, traj, t, lag):
+    def _setpoint(t0, traj, t, lag, steps=()):
         th, dth, ddth, eff = traj.sample(t - t0)
         if lag > 0:
-            eff = traj.sample(min(t - t0 + lag, traj.t[-1]))[3]
+            ahead = t + lag
+            for b in steps:  # the first step in (t, t + lag] stops the look-ahead
+                if t - 1e-12 <= b <= ahead:
+                    ahead = b
+                    break
+            eff = traj.sample(min(ahead - t0, traj.t[-1]))[3]
         return Setpoint(float(t), float(th), float(dth), float(ddth), float(eff))
 
 

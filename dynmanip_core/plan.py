@@ -18,6 +18,7 @@ SCHEMA = "dynmanip.plan/1"
 
 ARM_FIELDS = ("t", "theta", "dtheta", "ddtheta", "effort")
 OBJECT_FIELDS = ("t", "x", "y", "phi", "dx", "dy", "dphi")
+STEP_GAP = 1e-5  # s: two samples closer than this are the two sides of a step
 
 
 @dataclass
@@ -43,6 +44,14 @@ class ArmTrajectory:
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0])
+
+    @property
+    def steps(self) -> np.ndarray:
+        """Times (s) at which the motion's acceleration (and torque) steps: the planner
+        samples such a step on both sides, less than :data:`STEP_GAP` apart, so that
+        interpolation keeps it a step; each pair is given by its first time."""
+        k = np.nonzero(np.diff(self.t) < STEP_GAP)[0]
+        return self.t[k]
 
     def sample(self, t):
         """(theta, dtheta, ddtheta, effort) at time(s) t, held at the ends.

@@ -17,16 +17,20 @@ from scipy.optimize import least_squares, minimize
 
 from .bspline import UniformCubicBSpline
 from .contact import pose_on_surface
-from .flight import bang_bang_profile, flight_state, release_state
+from .flight import bang_bang, bang_bang_profile, flight_state, release_state
 from .kinematics import point_acceleration, point_position, point_velocity
 from .model import GRAVITY, Carry, Contact, Library, Task, rot
 from .motor import inverse_dynamics, object_torque
-from .plan import ArmTrajectory, ObjectTrajectory, Plan
+from .plan import STEP_GAP, ArmTrajectory, ObjectTrajectory, Plan
 from .problem import ManipulationProblem, settle_angle
 from .recheck import recheck
 from .roll import RollGeometry, integrate_roll, roll_dynamics
 
 SAMPLE_DT = 1e-3  # s, plan file sampling
+# s: a step of the arm's acceleration (the brake after a release, its switch, its end) is
+# sampled on both sides, this far apart, so that interpolating the plan keeps it a step; the
+# ROS trajectory and the executor's setpoints keep such pairs (ArmTrajectory.steps)
+BREAK_DT = 1e-6
 HOLD = 0.5  # s of rest appended after the motion
 
 
@@ -461,15 +465,18 @@ def build_plan(problem: ManipulationProblem, z, solver: dict, check: dict) -> Pl
         x0, v0, phi0, w0 = release_state(release)
         n = max(2, int(math.ceil(tf / SAMPLE_DT)) + 1)
         ts = np.linspace(0.0, tf, n)[1:]
-        if problem.catch is not None:
-            A = problem.opts["brake_fraction"] * arm.motor.peak_torque / arm.inertia
-            th, dth, ddth = bang_bang_profile(th_r, dth_r, problem.catch["theta"], A, ts)
-        else:
-            th, dth, ddth = np.full_like(ts, th_r), np.zeros_like(ts), np.zeros_like(ts)
-            # without a catch the arm brakes to rest (bang-bang to its stopping point)
-            A = problem.opts["brake_fraction"] * arm.motor.peak_torque / arm.inertia
-            stop = th_r + dth_r * abs(dth_r) / (2 * A)
-            th, dth, ddth = bang_bang_profile(th_r, dth_r, stop, A, ts)
+        A = problem.opts["brake_fraction"] * arm.motor.peak_torque / arm.inertia
+        # the arm brakes bang-bang to the catching angle, or without a catch to rest at its
+        # stopping point
+        target = (problem.catch["theta"] if problem.catch is not None
+                  else th_r + dth_r * abs(dth_r) / (2 * A))
+        t_bb, t_switch, _ = bang_bang(th_r, dth_r, target, A)
+        steps = [b for b in (0.0, t_switch, t_bb) if 0.0 <= b < tf - BREAK_DT]
+        sides = np.array([b + BREAK_DT for b in steps] + [b for b in steps if b > 0])
+        if len(sides):  # a grid point this close to a step would read as a step of its own
+            ts = ts[np.min(np.abs(ts[:, None] - sides[None, :]), axis=1) >= STEP_GAP]
+        ts = np.union1d(ts, sides)
+        th, dth, ddth = bang_bang_profile(th_r, dth_r, target, A, ts)
         tau = inverse_dynamics(arm, dth, ddth, 0.0)
         t_all.append(T + ts), th_all.append(th), dth_all.append(dth), ddth_all.append(ddth)
         tau_all.append(tau)

@@ -32,7 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from dynmanip_core.execution import Setpoint
 from dynmanip_core.model import rot
-from dynmanip_core.plan import ArmTrajectory, plain
+from dynmanip_core.plan import STEP_GAP, ArmTrajectory, plain
 
 LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
@@ -90,7 +90,9 @@ def quaternion_yaw(q) -> float:
 
 def arm_to_joint_trajectory(arm: ArmTrajectory, joint: str, rate: float, stamp: Time,
                             frame_id: str = "") -> JointTrajectory:
-    """Sample a plan's arm trajectory at ``rate`` (Hz) from its start, plus its exact end."""
+    """Sample a plan's arm trajectory at ``rate`` (Hz) from its start, plus its exact end and
+    both sides of every step of its acceleration (:attr:`ArmTrajectory.steps`), so that the
+    executor, interpolating the points, still sees a step there."""
     if not rate > 0:
         raise ValueError(f"trajectory rate must be > 0 Hz, got {rate}")
     T = arm.duration
@@ -98,6 +100,13 @@ def arm_to_joint_trajectory(arm: ArmTrajectory, joint: str, rate: float, stamp: 
     t = np.arange(n + 1) / rate
     if T - t[-1] > 1e-9:
         t = np.append(t, T)
+    k = np.searchsorted(arm.t, arm.steps)
+    sides = np.concatenate([arm.t[k], arm.t[k + 1]]) - arm.t[0]
+    if len(sides):
+        # a grid point closer to a step than STEP_GAP would read as a step of its own (and
+        # may round onto it in nanoseconds): the step's own pair stands in for it
+        near = np.min(np.abs(t[:, None] - sides[None, :]), axis=1) < STEP_GAP
+        t = np.union1d(t[~near], sides)
     th, dth, ddth, eff = arm.sample(arm.t[0] + t)
     msg = JointTrajectory()
     msg.header.stamp = stamp

@@ -220,3 +220,68 @@ def test_tracking_stats():
         st.add(k, e)
     assert st.peak == 0.3 and st.peak_t == 1
     assert st.rms == pytest.approx(math.sqrt((0.01 + 0.09 + 0.04) / 3))
+
+
+# ---------------------------------------------------------------------------- steps
+def stepped(t_step=0.4005, T=0.8, dt=2e-3, gap=1e-6):
+    """A motion whose acceleration steps from +2 to -5 rad/s^2 at t_step, sampled on a grid
+    plus both sides of the step (as the planner writes a brake that releases an object);
+    effort = 10 ddtheta."""
+    t = np.union1d(np.arange(0.0, T + dt / 2, dt), [t_step, t_step + gap])
+    a = np.where(t <= t_step, 2.0, -5.0)
+    v = np.where(t <= t_step, 2.0 * t, 2.0 * t_step - 5.0 * (t - t_step))
+    th = np.where(t <= t_step, t ** 2, t_step ** 2 + 2.0 * t_step * (t - t_step)
+                  - 2.5 * (t - t_step) ** 2)
+    return ArmTrajectory(t=t, theta=th, dtheta=v, ddtheta=a, effort=10.0 * a,
+                         phase=["g1"] * len(t))
+
+
+def test_trajectory_steps_are_the_close_sample_pairs():
+    assert stepped().steps == pytest.approx([0.4005])
+    assert len(traj_from(cubic, 1.0).steps) == 0
+
+
+@pytest.mark.parametrize("lag", [0.0, 0.001, 0.004])
+def test_setpoints_keep_a_step_and_do_not_look_ahead_across_it(lag):
+    """Both sides of the step are setpoints, so the drive's linear interpolation keeps it a
+    step; the feed-forward is sampled lag ahead everywhere except across the step, which is
+    commanded at its own time (before it: the effort before the step)."""
+    traj = stepped()
+    sch = CommandSchedule(10.0, traj)
+    sps = sch.setpoints(10.0, 10.8, 0.002, lag)
+    times = np.array([sp.t for sp in sps])
+    assert np.any(np.abs(times - 10.4005) < 1e-12)
+    assert np.any(np.abs(times - 10.400501) < 1e-12)
+    assert np.all(np.diff(times) > 0)
+    for sp in sps:
+        u = sp.t - 10.0
+        before = u <= 0.4005
+        assert sp.ddtheta == pytest.approx(2.0 if before else -5.0)
+        if lag == 0.0 or u + lag <= 0.4005:
+            expected = 20.0 if before else -50.0
+        elif before:  # within a lag of the step: the effort before it, not after
+            expected = 20.0
+        else:
+            expected = -50.0
+        assert sp.effort == pytest.approx(expected), (sp.t, lag)
+    buf = SetpointBuffer(Setpoint(0.0, 0.0, 0.0, 0.0, 0.0))
+    for sp in sps:
+        buf.push(sp)
+    assert buf.sample(10.4004)[3] == pytest.approx(20.0)
+    assert buf.sample(10.4006)[3] == pytest.approx(-50.0)  # a step, not a 2 ms ramp
+
+
+def test_a_thrown_plan_brakes_with_a_step_at_the_release():
+    """The planner writes the brake after a release, its switch and its end as steps."""
+    from dynmanip_core.planner import BREAK_DT, plan
+    lib = load_library()
+    p = plan(lib, "throw")
+    assert p.success, p.message
+    release = next(ph["end"] for ph in p.phases if ph["mode"] == "grasp")
+    steps = p.arm.steps
+    assert len(steps) >= 2 and steps[0] == pytest.approx(release, abs=1e-12)
+    A = 0.8 * lib.arm.motor.peak_torque / lib.arm.inertia
+    k = int(np.searchsorted(p.arm.t, steps[0]))
+    assert p.arm.t[k + 1] - p.arm.t[k] == pytest.approx(BREAK_DT)
+    assert abs(p.arm.ddtheta[k + 1]) == pytest.approx(A)  # the brake, from the release on
+    assert abs(p.arm.ddtheta[k] - p.arm.ddtheta[k + 1]) > 0.5 * A

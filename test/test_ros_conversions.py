@@ -124,3 +124,21 @@ def test_json_line_is_one_line_and_has_no_nan():
 def test_yaw_quaternion_round_trip():
     for phi in (-3.0, -0.5, 0.0, 1.0, math.pi - 1e-6):
         assert cv.quaternion_yaw(cv.yaw_quaternion(phi)) == pytest.approx(phi)
+
+
+def test_planned_trajectory_keeps_both_sides_of_a_step():
+    """A step of the acceleration (a brake at a release) survives the 500 Hz trajectory:
+    its two samples are points, and a grid point closer to it than STEP_GAP gives way."""
+    grid = np.arange(0.0, 0.6005, 1e-3)
+    grid = grid[np.abs(grid - 0.300001) > 1e-5]  # as the planner samples: no grid point there
+    t = np.union1d(grid, [0.300001, 0.300002])  # the step at 300.001 ms
+    a = np.where(t <= 0.300001, 1.0, -4.0)
+    arm = ArmTrajectory(t=t, theta=0 * t, dtheta=0 * t, ddtheta=a, effort=2.0 * a,
+                        phase=["g1"] * len(t))
+    msg = cv.arm_to_joint_trajectory(arm, "arm_joint", 500.0, Time(sec=5), "world")
+    back = cv.joint_trajectory_to_arm(msg, "arm_joint")
+    assert back.steps == pytest.approx([0.300001])
+    assert not np.any(np.abs(back.t - 0.3) < 1e-9)  # the grid point 1 us before gave way
+    k = int(np.searchsorted(back.t, 0.300001))
+    assert back.ddtheta[k] == 1.0 and back.ddtheta[k + 1] == -4.0
+    assert np.all(np.diff(back.t) > 0)

@@ -83,16 +83,9 @@ def settled_tail(client, t_from_ns, window=0.3):
             max(abs(o["dphi"]) for o in tail))
 
 
-ROLLING_THROW_EXECUTED = pytest.mark.xfail(
-    strict=True, reason="known: executed on the simulated drive, the rolling throw's release "
-    "brake lags by ~2 mrad of tracking error, and that flips which corner of the cube lands "
-    "first (the plan itself replays to its goal; README)")
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(420)
-@pytest.mark.parametrize("task", ["snatch", "throw", "roll",
-                                  pytest.param("rolling_throw", marks=ROLLING_THROW_EXECUTED)])
+@pytest.mark.parametrize("task", PAPER_TASKS)
 def test_paper_task_reaches_its_goal(suite, library, task):
     _, client = suite
     if task not in library.tasks:
