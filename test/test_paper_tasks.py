@@ -22,7 +22,8 @@ pytestmark = pytest.mark.slow
 
 ROLLING_THROW_MU = pytest.mark.xfail(
     strict=True, reason="known: the planner's best rolling throw needs mu 1.23, not the "
-    "paper's 1.011 (a poorer local optimum once the catch is modelled; README)")
+    "paper's 1.011 (a local optimum bound by the roll's cones early in the roll; the plans "
+    "found near 1.0 fail in replay; README)")
 
 
 @pytest.fixture(scope="module")
