@@ -641,7 +641,19 @@ class ManipulationProblem:
         nclear = self.p - 2
         fr = np.linspace(0.0, 1.0, self.p)[1:-1]
         verts = obj.vertices
-        surfaces = list(arm.surfaces)
+        # per-evaluation constants, computed once: the vertices as a leading axis, each
+        # surface's (start, tangent, normal, length) (Surface computes them per access)
+        VX = verts[:, 0].reshape(-1, 1, 1, 1)
+        VY = verts[:, 1].reshape(-1, 1, 1, 1)
+        surf_data = [(sf.start, sf.tangent, sf.normal, sf.length) for sf in arm.surfaces]
+        if catch is not None and not catch["flush"]:
+            # the settling angles of the pivot on the resting arm, and the pinned vertex
+            # there (independent of the design vector); a leading axis over the fractions
+            angs = [catch["phi_land"] + frac * (catch["settle"] - catch["psi"])
+                    for frac in SETTLE_FRACTIONS]
+            vB_ = catch["v_B"]
+            QX = np.array([np.cos(a) * vB_[0] - np.sin(a) * vB_[1] for a in angs])
+            QY = np.array([np.sin(a) * vB_[0] + np.cos(a) * vB_[1] for a in angs])
 
         def fun(th, dth, psi, dpsi, tf, mu):
             mu = mu * (1.0 - self.opts["friction_reserve"])
@@ -751,20 +763,19 @@ class ManipulationProblem:
                     # each psi between touchdown and the settling angle
                     D = obj.rho ** 2 + rx * rx + ry * ry
                     yc0 = -ry
-                    for frac in SETTLE_FRACTIONS:
-                        ang = catch["phi_land"] + frac * (catch["settle"] - catch["psi"])
-                        ca_, sa_ = np.cos(ang), np.sin(ang)
-                        qx = ca_ * vB[0] - sa_ * vB[1]
-                        qy = sa_ * vB[0] + ca_ * vB[1]
-                        w2 = w_after ** 2 - 2 * GRAVITY * (-qy - yc0) / D
-                        al = qx * GRAVITY / D
-                        Fx = m * (al * qy + w2 * qx)
-                        Fy = m * (GRAVITY - al * qx + w2 * qy)
-                        Fn = Fx * nW[0] + Fy * nW[1]
-                        Ft = Fx * tW[0] + Fy * tW[1]
-                        out.append((mu * Fn - Ft) / mg - e)
-                        out.append((mu * Fn + Ft) / mg - e)
-                        out.append(w2)  # rad^2/s^2: it keeps turning until the edge lands
+                    # at every settling fraction at once (axis 0), rows in the order
+                    # (cone -, cone +, w2) per fraction
+                    qx = QX.reshape((-1,) + (1,) * np.ndim(w_after))
+                    qy = QY.reshape(qx.shape)
+                    w2 = w_after ** 2 - 2 * GRAVITY * (-qy - yc0) / D
+                    al = qx * GRAVITY / D
+                    Fx = m * (al * qy + w2 * qx)
+                    Fy = m * (GRAVITY - al * qx + w2 * qy)
+                    Fn = Fx * nW[0] + Fy * nW[1]
+                    Ft = Fx * tW[0] + Fy * tW[1]
+                    settle_rows = np.stack([(mu * Fn - Ft) / mg - e, (mu * Fn + Ft) / mg - e,
+                                            w2], 1)  # w2: rad^2/s^2, it keeps turning
+                    out.extend(settle_rows.reshape((-1,) + settle_rows.shape[2:]))
                 # clearance: every vertex stays on the outer side of every arm surface it
                 # is over, at flight samples, with the arm on its bang-bang path
                 t1 = (vp - dth) / (s * A)
@@ -782,20 +793,23 @@ class ManipulationProblem:
                 po = phi0[..., None] + w[..., None] * tt
                 cp, sp = np.cos(po), np.sin(po)
                 ca, sa = np.cos(tha), np.sin(tha)
+                # every vertex at once (axis 0), every surface (axis 1): terms in the
+                # order vertex 0 on each surface, vertex 1 on each, ...
+                vxw = xo + cp * VX - sp * VY
+                vyw = yo + sp * VX + cp * VY
+                lx = ca * vxw + sa * vyw
+                ly = -sa * vxw + ca * vyw
                 clear = []
-                for vv in verts:
-                    vxw = xo + cp * vv[0] - sp * vv[1]
-                    vyw = yo + sp * vv[0] + cp * vv[1]
-                    lx = ca * vxw + sa * vyw
-                    ly = -sa * vxw + ca * vyw
-                    for sf in surfaces:
-                        rel_x, rel_y = lx - sf.start[0], ly - sf.start[1]
-                        along = rel_x * sf.tangent[0] + rel_y * sf.tangent[1]
-                        height = rel_x * sf.normal[0] + rel_y * sf.normal[1]
-                        over = ((along.real >= 0) & (along.real <= sf.length)
-                                & (height.real > -arm.width))
-                        clear.append(np.where(over, height / opts["clearance_scale"],
-                                              1.0 + 0.0 * height))
+                for start, tang, nrm, length in surf_data:
+                    rel_x, rel_y = lx - start[0], ly - start[1]
+                    along = rel_x * tang[0] + rel_y * tang[1]
+                    height = rel_x * nrm[0] + rel_y * nrm[1]
+                    over = ((along.real >= 0) & (along.real <= length)
+                            & (height.real > -arm.width))
+                    clear.append(np.where(over, height / opts["clearance_scale"],
+                                          1.0 + 0.0 * height))
+                clear = np.stack(clear, 1)
+                clear = clear.reshape((-1,) + clear.shape[2:])
                 clear = np.moveaxis(_cmin(clear), -1, 0)  # lowest vertex: (p - 2, k, 1)
                 return np.concatenate([np.stack(out), clear])
             return np.stack(out)
