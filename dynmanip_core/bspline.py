@@ -31,6 +31,9 @@ _POWER_COEFFS = np.array([
     [3.0, -6.0, 3.0, 0.0],
     [-1.0, 3.0, -3.0, 1.0],
 ]) / 6.0
+# d^k/dtau^k tau^p = _DERIV_COEFFS[k][p] tau^(p - k): p (p - 1) ... (p - k + 1)
+_DERIV_COEFFS = tuple(tuple(float(np.prod(np.arange(p - k + 1, p + 1))) if k > 0 else 1.0
+                            for p in range(4)) for k in range(4))
 
 
 class UniformCubicBSpline:
@@ -66,18 +69,21 @@ class UniformCubicBSpline:
         u = np.clip(t * (M / T), 0.0, M)
         j = np.minimum(np.floor(u).astype(int), M - 1)
         tau = u - j
+        n = len(t)
+        # tau ** e for e = 1..3, once for every order; d^k/dtau^k of tau^p is
+        # _DERIV_COEFFS[k][p] tau^(p - k) (tau^0 = 1)
+        tau_pow = (None, tau ** 1, tau ** 2, tau ** 3)
+        # each row's four nonzeros sit at columns j .. j + 3: flat indices into B
+        flat = ((np.arange(n) * self.n_knots + j)[:, None] + np.arange(4)).ravel()
         out = []
-        rows = np.arange(len(t))[:, None]
-        cols = j[:, None] + np.arange(4)[None, :]
         for k in orders:
-            # d^k/dtau^k of the power basis (1, tau, tau^2, tau^3)
-            powers = np.zeros((len(t), 4))
+            powers = np.zeros((n, 4))
             for p in range(k, 4):
-                coef = np.prod(np.arange(p - k + 1, p + 1)) if k > 0 else 1.0
-                powers[:, p] = coef * tau ** (p - k)
+                coef = _DERIV_COEFFS[k][p]
+                powers[:, p] = coef if p == k else coef * tau_pow[p - k]
             local = powers @ _POWER_COEFFS * (M / T) ** k
-            B = np.zeros((len(t), self.n_knots))
-            B[rows, cols] = local
+            B = np.zeros((n, self.n_knots))
+            B.ravel()[flat] = local.ravel()
             out.append(B)
         return out
 

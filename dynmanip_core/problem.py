@@ -440,8 +440,9 @@ class ManipulationProblem:
                              (mu * Fn + Ft) / mg,
                              (tau_lim - tau) / arm.motor.peak_torque,
                              (tau_lim + tau) / arm.motor.peak_torque]
-                            + self._obstacle_terms(th, [(x + 0.0 * th, y + 0.0 * th)
-                                                        for x, y in VL]))
+                            + (self._obstacle_terms(th, [(x + 0.0 * th, y + 0.0 * th)
+                                                         for x, y in VL])
+                               if self.task.obstacles else []))
         return fun
 
     def _roll_sample(self):
@@ -472,13 +473,15 @@ class ManipulationProblem:
             cx, cy = P[0] - rx, P[1] - ry
             tau = (arm.inertia * ddth + arm.motor.viscous * dth + (cx * Fy - cy * Fx)
                    + m * rho ** 2 * alpha)
-            VL = [(cx + cb * vk[0] - sb * vk[1], cy + sb * vk[0] + cb * vk[1])
-                  for vk in obj.vertices]
+            if self.task.obstacles:
+                VL = [(cx + cb * vk[0] - sb * vk[1], cy + sb * vk[0] + cb * vk[1])
+                      for vk in obj.vertices]
             e = opts["cone_margin"]
             return np.stack([(mu * Fn - Ft) / mg - e, (mu * Fn + Ft) / mg - e,
                              (tau_lim - tau) / arm.motor.peak_torque,
                              (tau_lim + tau) / arm.motor.peak_torque,
-                             psi - lo, hi - psi] + self._obstacle_terms(th, VL))
+                             psi - lo, hi - psi]
+                            + (self._obstacle_terms(th, VL) if self.task.obstacles else []))
         return fun
 
     # ------------------------------------------------------------------ add_* blocks
