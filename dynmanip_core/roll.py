@@ -178,11 +178,11 @@ def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0
     hh = 0.5 * h
     rec = []  # per step: rx, ry of stages 0..3, then ka, kb of stages 0..3
     push = rec.extend
-    for k in range(N):
-        j = 2 * k
-        ax0, ay0, dd0 = AX[j], AY[j], DD[j]
-        ax1, ay1, dd1 = AX[j + 1], AY[j + 1], DD[j + 1]
-        ax3, ay3, dd3 = AX[j + 2], AY[j + 2], DD[j + 2]
+    ys = []
+    push_y = ys.extend
+    for ax0, ay0, dd0, ax1, ay1, dd1, ax3, ay3, dd3 in zip(
+            AX[0:-1:2], AY[0:-1:2], DD[0:-1:2], AX[1::2], AY[1::2], DD[1::2], AX[2::2],
+            AY[2::2], DD[2::2]):
         ang = beta + psi
         c, s = cos(ang), sin(ang)
         rx0, ry0 = c * vx - s * vy, s * vx + c * vy
@@ -205,7 +205,8 @@ def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0
         push((rx0, rx1, rx2, rx3, ry0, ry1, ry2, ry3, ka0, ka1, ka2, ka3, kb0, kb1, kb2, kb3))
         psi += h6 * (ka0 + 2 * ka1 + 2 * ka2 + ka3)
         dpsi += h6 * (kb0 + 2 * kb1 + 2 * kb2 + kb3)
-        y[k + 1] = psi, dpsi
+        push_y((psi, dpsi))
+    y[1:] = np.array(ys).reshape(N, 2)
     R = np.array(rec).reshape(N, 4, 4)  # (step, quantity, stage)
     rx, ry, ka, kb = R[:, 0], R[:, 1], R[:, 2], R[:, 3]  # (N, 4)
     # the arm state at each stage: half-steps 2k, 2k + 1, 2k + 1, 2k + 2
@@ -256,10 +257,10 @@ def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0
     dy[0] = dy0
     outs, Phis, Gams = list(dy), list(Phi), list(Gamma)
     tmp = np.empty((2, n))
-    matmul, add = np.matmul, np.add
+    add = np.add
     S = outs[0]
     for k in range(N):
-        matmul(Phis[k], S, out=tmp)
+        Phis[k].dot(S, out=tmp)
         S = outs[k + 1]
         add(tmp, Gams[k], out=S)
     return y, dy
