@@ -75,17 +75,18 @@ class UniformCubicBSpline:
         tau_pow = (None, tau ** 1, tau ** 2, tau ** 3)
         # each row's four nonzeros sit at columns j .. j + 3: flat indices into B
         flat = ((np.arange(n) * self.n_knots + j)[:, None] + np.arange(4)).ravel()
-        out = []
-        for k in orders:
-            powers = np.zeros((n, 4))
+        orders = tuple(orders)
+        # every order at once: powers (orders, n, 4) @ coefficients, scaled by (M / T)^k
+        powers = np.zeros((len(orders), n, 4))
+        for i, k in enumerate(orders):
             for p in range(k, 4):
                 coef = _DERIV_COEFFS[k][p]
-                powers[:, p] = coef if p == k else coef * tau_pow[p - k]
-            local = powers @ _POWER_COEFFS * (M / T) ** k
-            B = np.zeros((n, self.n_knots))
-            B.ravel()[flat] = local.ravel()
-            out.append(B)
-        return out
+                powers[i, :, p] = coef if p == k else coef * tau_pow[p - k]
+        scale = np.array([(M / T) ** k for k in orders])[:, None, None]
+        local = powers @ _POWER_COEFFS * scale
+        B = np.zeros((len(orders), n, self.n_knots))
+        B.reshape(len(orders), -1)[:, flat] = local.reshape(len(orders), -1)
+        return list(B)
 
     def evaluate(self, knots, T: float, t, orders=(0, 1, 2)) -> np.ndarray:
         """theta and its time derivatives at t: array (len(orders), len(t))."""
