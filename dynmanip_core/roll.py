@@ -131,136 +131,149 @@ def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0
     Returns:
         y (N + 1, 2) at the step times, and dy (N + 1, 2, n) if sensitivities were given.
     """
-    f = _RollODE(geom)
-    N = (len(u_half) - 1) // 2
-    y = np.empty((N + 1, 2))
-    psi, dpsi = float(y0[0]), float(y0[1])
-    y[0] = psi, dpsi
-    U = np.asarray(u_half, dtype=float).tolist()
+    run = RollRK4(geom, u_half, h, y0)
     if du_half is None:
-        for k in range(N):
-            u0, u1, u2 = U[2 * k], U[2 * k + 1], U[2 * k + 2]
-            k1a, k1b = f(psi, dpsi, *u0)
-            k2a, k2b = f(psi + 0.5 * h * k1a, dpsi + 0.5 * h * k1b, *u1)
-            k3a, k3b = f(psi + 0.5 * h * k2a, dpsi + 0.5 * h * k2b, *u1)
-            k4a, k4b = f(psi + h * k3a, dpsi + h * k3b, *u2)
-            psi += h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
-            dpsi += h / 6 * (k1b + 2 * k2b + 2 * k3b + k4b)
-            y[k + 1] = psi, dpsi
-        return y
+        return run.y
+    return run.y, run.sensitivities(du_half, dh, dy0)
 
-    # Sensitivities.  One RK4 step is linear in the perturbations (dy, du at the step's
-    # three distinct times, dh):  dy+ = Phi dy + G [du0; du_half; du1] + g_h dh.  With
-    # A_i = df/dy = [[0, 1], [a_i, 0]] and B_i = df/du = [[0, 0, 0], b_i] at stage i, a
-    # perturbation e of stage i's slope reaches y+ as M_i e, where (backwards)
-    #     M_4 = h/6 w_4 I,   M_i = h/6 w_i I + M_{i+1} c_{i+1} h A_{i+1}   (w = 1, 2, 2, 1)
-    # so Phi = I + sum M_i A_i, G gets M_i[:, 1] b_i in stage i's slot, and
-    # g_h = sum w_i k_i / 6 + sum M_i A_i c_i k_{i-1}.
-    # Only the state recursion is sequential: the loop runs RK4 itself, with the parts of
-    # f that depend on the arm state alone (the pin acceleration a) computed beforehand for
-    # every half-step, and records each stage's r; the partials, the M_i, Phi, G and g_h
-    # are then computed for all steps at once with numpy, by the same arithmetic, in the
-    # same order, as :class:`_RollODE` (so the numbers are the same to the last bit).
-    n = du_half.shape[-1]
-    du_half = np.asarray(du_half, dtype=float)
-    dh = np.asarray(dh, dtype=float)
-    Ua = np.asarray(u_half, dtype=float)
-    th_a, dth_a, ddth_a = Ua[:, 0], Ua[:, 1], Ua[:, 2]
-    Px, Py, vx, vy, beta, D = f.Px, f.Py, f.vx, f.vy, f.beta, f.D
-    st_a = np.array([math.sin(x) for x in th_a.tolist()])
-    ct_a = np.array([math.cos(x) for x in th_a.tolist()])
-    dth2_a = dth_a * dth_a
-    ax_a = -ddth_a * Py - dth2_a * Px + GRAVITY * st_a
-    ay_a = ddth_a * Px - dth2_a * Py + GRAVITY * ct_a
-    AX, AY, DD = ax_a.tolist(), ay_a.tolist(), ddth_a.tolist()
-    cos, sin = math.cos, math.sin
-    h6 = h / 6
-    hh = 0.5 * h
-    rec = []  # per step: rx, ry of stages 0..3, then ka, kb of stages 0..3
-    push = rec.extend
-    ys = []
-    push_y = ys.extend
-    for ax0, ay0, dd0, ax1, ay1, dd1, ax3, ay3, dd3 in zip(
-            AX[0:-1:2], AY[0:-1:2], DD[0:-1:2], AX[1::2], AY[1::2], DD[1::2], AX[2::2],
-            AY[2::2], DD[2::2]):
-        ang = beta + psi
-        c, s = cos(ang), sin(ang)
-        rx0, ry0 = c * vx - s * vy, s * vx + c * vy
-        ka0, kb0 = dpsi, (rx0 * ay0 - ry0 * ax0) / D - dd0
-        ps, dps = psi + hh * ka0, dpsi + hh * kb0
-        ang = beta + ps
-        c, s = cos(ang), sin(ang)
-        rx1, ry1 = c * vx - s * vy, s * vx + c * vy
-        ka1, kb1 = dps, (rx1 * ay1 - ry1 * ax1) / D - dd1
-        ps, dps = psi + hh * ka1, dpsi + hh * kb1
-        ang = beta + ps
-        c, s = cos(ang), sin(ang)
-        rx2, ry2 = c * vx - s * vy, s * vx + c * vy
-        ka2, kb2 = dps, (rx2 * ay1 - ry2 * ax1) / D - dd1
-        ps, dps = psi + h * ka2, dpsi + h * kb2
-        ang = beta + ps
-        c, s = cos(ang), sin(ang)
-        rx3, ry3 = c * vx - s * vy, s * vx + c * vy
-        ka3, kb3 = dps, (rx3 * ay3 - ry3 * ax3) / D - dd3
-        push((rx0, rx1, rx2, rx3, ry0, ry1, ry2, ry3, ka0, ka1, ka2, ka3, kb0, kb1, kb2, kb3))
-        psi += h6 * (ka0 + 2 * ka1 + 2 * ka2 + ka3)
-        dpsi += h6 * (kb0 + 2 * kb1 + 2 * kb2 + kb3)
-        push_y((psi, dpsi))
-    y[1:] = np.array(ys).reshape(N, 2)
-    R = np.array(rec).reshape(N, 4, 4)  # (step, quantity, stage)
-    rx, ry, ka, kb = R[:, 0], R[:, 1], R[:, 2], R[:, 3]  # (N, 4)
-    # the arm state at each stage: half-steps 2k, 2k + 1, 2k + 1, 2k + 2
-    idx = 2 * np.arange(N)[:, None] + np.array([0, 1, 1, 2])[None, :]
-    ax, ay, st, ct, dth = ax_a[idx], ay_a[idx], st_a[idx], ct_a[idx], dth_a[idx]
-    a_ = -(rx * ax + ry * ay) / D  # d f1 / d psi
-    b_th = (rx * (-GRAVITY * st) - ry * (GRAVITY * ct)) / D
-    b_dth = (rx * (-2 * dth * Py) - ry * (-2 * dth * Px)) / D
-    b_ddth = (rx * Px - ry * (-Py)) / D - 1.0
-    a0, a1, a2, a3 = a_.T
-    b = np.stack([b_th, b_dth, b_ddth], -1)  # (N, 4 stages, 3)
-    b0, b1, b2, b3 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    # backward M_i (2x2 as m00, m01, m10, m11)
-    M3 = (h6, 0.0, 0.0, h6)
-    ch = h  # c_4 h
-    M2 = (2 * h6 + ch * a3 * M3[1], ch * M3[0], ch * a3 * M3[3], 2 * h6 + ch * M3[2])
-    ch = 0.5 * h  # c_3 h
-    M1 = (2 * h6 + ch * a2 * M2[1], ch * M2[0], ch * a2 * M2[3], 2 * h6 + ch * M2[2])
-    M0 = (h6 + ch * a1 * M1[1], ch * M1[0], ch * a1 * M1[3], h6 + ch * M1[2])
-    # Phi = I + sum M_i A_i, with (M A) = [[a m01, m00], [a m11, m10]]
-    p00 = 1.0 + a0 * M0[1] + a1 * M1[1] + a2 * M2[1] + a3 * M3[1]
-    p01 = M0[0] + M1[0] + M2[0] + M3[0]
-    p10 = a0 * M0[3] + a1 * M1[3] + a2 * M2[3] + a3 * M3[3]
-    p11 = 1.0 + M0[2] + M1[2] + M2[2] + M3[2]
-    Phi = np.stack(np.broadcast_arrays(p00, p01, p10, p11), -1).reshape(N, 2, 2)
-    m01, m03, m11, m13, m21, m23, m31, m33 = (M0[1], M0[3], M1[1], M1[3], M2[1], M2[3],
-                                              M3[1], M3[3])
-    m01, m03, m11, m13, m21, m23 = (np.reshape(x, (-1, 1)) for x in (m01, m03, m11, m13, m21,
-                                                                   m23))
-    G = np.concatenate([m01 * b0, m11 * b1 + m21 * b2, m31 * b3,
-                        m03 * b0, m13 * b1 + m23 * b2, m33 * b3], -1).reshape(N, 2, 9)
-    # g_h: stage i's input moves by c_i k_{i-1} dh; M_i A_i v = M_i (v1, a_i v0)
-    ka0, ka1, ka2, ka3 = ka.T
-    kb0, kb1, kb2, kb3 = kb.T
-    g0 = (ka0 + 2 * ka1 + 2 * ka2 + ka3) / 6
-    g1 = (kb0 + 2 * kb1 + 2 * kb2 + kb3) / 6
-    for (M, a, c, kpa, kpb) in ((M1, a1, 0.5, ka0, kb0), (M2, a2, 0.5, ka1, kb1),
-                                (M3, a3, 1.0, ka2, kb2)):
-        v0, v1 = c * kpb, a * c * kpa
-        g0 = g0 + (M[0] * v0 + M[1] * v1)
-        g1 = g1 + (M[2] * v0 + M[3] * v1)
-    gh = np.stack([g0, g1], -1)
-    # du stacked per step: (N, 9, n) from half-step samples 2k, 2k+1, 2k+2
-    DU = np.concatenate([du_half[0:-1:2], du_half[1::2], du_half[2::2]], axis=1)
-    Gamma = np.einsum("kij,kjn->kin", G, DU) + gh[:, :, None] * dh[None, None, :]
-    # dy_{k+1} = Phi_k dy_k + Gamma_k, written straight into dy (views made once)
-    dy = np.empty((N + 1, 2, n))
-    dy[0] = dy0
-    outs, Phis, Gams = list(dy), list(Phi), list(Gamma)
-    tmp = np.empty((2, n))
-    add = np.add
-    S = outs[0]
-    for k in range(N):
-        Phis[k].dot(S, out=tmp)
-        S = outs[k + 1]
-        add(tmp, Gams[k], out=S)
-    return y, dy
+
+class RollRK4:
+    """One RK4 run of the roll ODE (:func:`integrate_roll`): the states ``y`` (N + 1, 2) at
+    once, their forward sensitivities on demand (:meth:`sensitivities`), so that a caller
+    that needs only values does not pay for them.
+
+    Sensitivities.  One RK4 step is linear in the perturbations (dy, du at the step's
+    three distinct times, dh):  dy+ = Phi dy + G [du0; du_half; du1] + g_h dh.  With
+    A_i = df/dy = [[0, 1], [a_i, 0]] and B_i = df/du = [[0, 0, 0], b_i] at stage i, a
+    perturbation e of stage i's slope reaches y+ as M_i e, where (backwards)
+        M_4 = h/6 w_4 I,   M_i = h/6 w_i I + M_{i+1} c_{i+1} h A_{i+1}   (w = 1, 2, 2, 1)
+    so Phi = I + sum M_i A_i, G gets M_i[:, 1] b_i in stage i's slot, and
+    g_h = sum w_i k_i / 6 + sum M_i A_i c_i k_{i-1}.
+    Only the state recursion is sequential: the loop runs RK4 itself, with the parts of
+    f that depend on the arm state alone (the pin acceleration a) computed beforehand for
+    every half-step, and records each stage's r; the partials, the M_i, Phi, G and g_h
+    are then computed for all steps at once with numpy, by the same arithmetic, in the
+    same order, as :class:`_RollODE` (so the numbers are the same to the last bit).
+    """
+
+    def __init__(self, geom: RollGeometry, u_half, h, y0):
+        f = _RollODE(geom)
+        N = (len(u_half) - 1) // 2
+        self.N, self.h = N, h
+        y = np.empty((N + 1, 2))
+        psi, dpsi = float(y0[0]), float(y0[1])
+        y[0] = psi, dpsi
+        Ua = np.asarray(u_half, dtype=float)
+        th_a, dth_a, ddth_a = Ua[:, 0], Ua[:, 1], Ua[:, 2]
+        Px, Py, vx, vy, beta, D = f.Px, f.Py, f.vx, f.vy, f.beta, f.D
+        st_a = np.array([math.sin(x) for x in th_a.tolist()])
+        ct_a = np.array([math.cos(x) for x in th_a.tolist()])
+        dth2_a = dth_a * dth_a
+        ax_a = -ddth_a * Py - dth2_a * Px + GRAVITY * st_a
+        ay_a = ddth_a * Px - dth2_a * Py + GRAVITY * ct_a
+        AX, AY, DD = ax_a.tolist(), ay_a.tolist(), ddth_a.tolist()
+        cos, sin = math.cos, math.sin
+        h6 = h / 6
+        hh = 0.5 * h
+        rec = []  # per step: rx, ry of stages 0..3, then ka, kb of stages 0..3
+        push = rec.extend
+        ys = []
+        push_y = ys.extend
+        for ax0, ay0, dd0, ax1, ay1, dd1, ax3, ay3, dd3 in zip(
+                AX[0:-1:2], AY[0:-1:2], DD[0:-1:2], AX[1::2], AY[1::2], DD[1::2], AX[2::2],
+                AY[2::2], DD[2::2]):
+            ang = beta + psi
+            c, s = cos(ang), sin(ang)
+            rx0, ry0 = c * vx - s * vy, s * vx + c * vy
+            ka0, kb0 = dpsi, (rx0 * ay0 - ry0 * ax0) / D - dd0
+            ps, dps = psi + hh * ka0, dpsi + hh * kb0
+            ang = beta + ps
+            c, s = cos(ang), sin(ang)
+            rx1, ry1 = c * vx - s * vy, s * vx + c * vy
+            ka1, kb1 = dps, (rx1 * ay1 - ry1 * ax1) / D - dd1
+            ps, dps = psi + hh * ka1, dpsi + hh * kb1
+            ang = beta + ps
+            c, s = cos(ang), sin(ang)
+            rx2, ry2 = c * vx - s * vy, s * vx + c * vy
+            ka2, kb2 = dps, (rx2 * ay1 - ry2 * ax1) / D - dd1
+            ps, dps = psi + h * ka2, dpsi + h * kb2
+            ang = beta + ps
+            c, s = cos(ang), sin(ang)
+            rx3, ry3 = c * vx - s * vy, s * vx + c * vy
+            ka3, kb3 = dps, (rx3 * ay3 - ry3 * ax3) / D - dd3
+            push((rx0, rx1, rx2, rx3, ry0, ry1, ry2, ry3, ka0, ka1, ka2, ka3, kb0, kb1, kb2, kb3))
+            psi += h6 * (ka0 + 2 * ka1 + 2 * ka2 + ka3)
+            dpsi += h6 * (kb0 + 2 * kb1 + 2 * kb2 + kb3)
+            push_y((psi, dpsi))
+        y[1:] = np.array(ys).reshape(N, 2)
+        self.y = y
+        self._rec = rec
+        self._arm = (ax_a, ay_a, st_a, ct_a, dth_a, Px, Py, D)
+
+    def sensitivities(self, du_half, dh, dy0):
+        """dy (N + 1, 2, n): the derivatives of ``y`` w.r.t. z, given du_half (2N + 1, 3, n)
+        = d u_half / dz, dh (n,) = dh/dz and dy0 (2, n) = dy0/dz."""
+        N, h = self.N, self.h
+        h6 = h / 6
+        rec = self._rec
+        ax_a, ay_a, st_a, ct_a, dth_a, Px, Py, D = self._arm
+        n = du_half.shape[-1]
+        du_half = np.asarray(du_half, dtype=float)
+        dh = np.asarray(dh, dtype=float)
+        R = np.array(rec).reshape(N, 4, 4)  # (step, quantity, stage)
+        rx, ry, ka, kb = R[:, 0], R[:, 1], R[:, 2], R[:, 3]  # (N, 4)
+        # the arm state at each stage: half-steps 2k, 2k + 1, 2k + 1, 2k + 2
+        idx = 2 * np.arange(N)[:, None] + np.array([0, 1, 1, 2])[None, :]
+        ax, ay, st, ct, dth = ax_a[idx], ay_a[idx], st_a[idx], ct_a[idx], dth_a[idx]
+        a_ = -(rx * ax + ry * ay) / D  # d f1 / d psi
+        b_th = (rx * (-GRAVITY * st) - ry * (GRAVITY * ct)) / D
+        b_dth = (rx * (-2 * dth * Py) - ry * (-2 * dth * Px)) / D
+        b_ddth = (rx * Px - ry * (-Py)) / D - 1.0
+        a0, a1, a2, a3 = a_.T
+        b = np.stack([b_th, b_dth, b_ddth], -1)  # (N, 4 stages, 3)
+        b0, b1, b2, b3 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+        # backward M_i (2x2 as m00, m01, m10, m11)
+        M3 = (h6, 0.0, 0.0, h6)
+        ch = h  # c_4 h
+        M2 = (2 * h6 + ch * a3 * M3[1], ch * M3[0], ch * a3 * M3[3], 2 * h6 + ch * M3[2])
+        ch = 0.5 * h  # c_3 h
+        M1 = (2 * h6 + ch * a2 * M2[1], ch * M2[0], ch * a2 * M2[3], 2 * h6 + ch * M2[2])
+        M0 = (h6 + ch * a1 * M1[1], ch * M1[0], ch * a1 * M1[3], h6 + ch * M1[2])
+        # Phi = I + sum M_i A_i, with (M A) = [[a m01, m00], [a m11, m10]]
+        p00 = 1.0 + a0 * M0[1] + a1 * M1[1] + a2 * M2[1] + a3 * M3[1]
+        p01 = M0[0] + M1[0] + M2[0] + M3[0]
+        p10 = a0 * M0[3] + a1 * M1[3] + a2 * M2[3] + a3 * M3[3]
+        p11 = 1.0 + M0[2] + M1[2] + M2[2] + M3[2]
+        Phi = np.stack(np.broadcast_arrays(p00, p01, p10, p11), -1).reshape(N, 2, 2)
+        m01, m03, m11, m13, m21, m23, m31, m33 = (M0[1], M0[3], M1[1], M1[3], M2[1], M2[3],
+                                                  M3[1], M3[3])
+        m01, m03, m11, m13, m21, m23 = (np.reshape(x, (-1, 1)) for x in (m01, m03, m11, m13, m21,
+                                                                       m23))
+        G = np.concatenate([m01 * b0, m11 * b1 + m21 * b2, m31 * b3,
+                            m03 * b0, m13 * b1 + m23 * b2, m33 * b3], -1).reshape(N, 2, 9)
+        # g_h: stage i's input moves by c_i k_{i-1} dh; M_i A_i v = M_i (v1, a_i v0)
+        ka0, ka1, ka2, ka3 = ka.T
+        kb0, kb1, kb2, kb3 = kb.T
+        g0 = (ka0 + 2 * ka1 + 2 * ka2 + ka3) / 6
+        g1 = (kb0 + 2 * kb1 + 2 * kb2 + kb3) / 6
+        for (M, a, c, kpa, kpb) in ((M1, a1, 0.5, ka0, kb0), (M2, a2, 0.5, ka1, kb1),
+                                    (M3, a3, 1.0, ka2, kb2)):
+            v0, v1 = c * kpb, a * c * kpa
+            g0 = g0 + (M[0] * v0 + M[1] * v1)
+            g1 = g1 + (M[2] * v0 + M[3] * v1)
+        gh = np.stack([g0, g1], -1)
+        # du stacked per step: (N, 9, n) from half-step samples 2k, 2k+1, 2k+2
+        DU = np.concatenate([du_half[0:-1:2], du_half[1::2], du_half[2::2]], axis=1)
+        Gamma = np.einsum("kij,kjn->kin", G, DU) + gh[:, :, None] * dh[None, None, :]
+        # dy_{k+1} = Phi_k dy_k + Gamma_k, written straight into dy (views made once)
+        dy = np.empty((N + 1, 2, n))
+        dy[0] = dy0
+        outs, Phis, Gams = list(dy), list(Phi), list(Gamma)
+        tmp = np.empty((2, n))
+        add = np.add
+        S = outs[0]
+        for k in range(N):
+            Phis[k].dot(S, out=tmp)
+            S = outs[k + 1]
+            add(tmp, Gams[k], out=S)
+        return dy
