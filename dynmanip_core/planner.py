@@ -145,9 +145,9 @@ def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60):
     w_eq = np.concatenate([np.full(b.size, 100.0 if b.name == "initial_state" else 1.0)
                            for b in problem.blocks if b.kind == "eq"])
 
-    def residual(z):
-        e, _ = problem.constraint_values(z, "eq")
-        g, _ = problem.constraint_values(z, "ineq")
+    def residual(z):  # values only: least_squares asks for the Jacobian where it needs it
+        e, _ = problem.constraint_values(z, "eq", jac=False)
+        g, _ = problem.constraint_values(z, "ineq", jac=False)
         return np.concatenate([w_eq * e, np.minimum(g, 0.0)])
 
     def jacobian(z):
@@ -162,8 +162,8 @@ def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60):
 
 def nlp_violation(problem: ManipulationProblem, z) -> float:
     """Largest violation of the NLP's own (sampled, scaled) constraints at z."""
-    e, _ = problem.constraint_values(z, "eq")
-    g, _ = problem.constraint_values(z, "ineq")
+    e, _ = problem.constraint_values(z, "eq", jac=False)
+    g, _ = problem.constraint_values(z, "ineq", jac=False)
     return float(max(np.max(np.abs(e), initial=0.0), np.max(-g, initial=0.0)))
 
 
@@ -183,14 +183,16 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     cons = []
     for kind in ("ineq", "eq"):
         if any(b.kind == kind for b in problem.blocks):
+            # values alone where SLSQP asks for values (its line search)
             cons.append({"type": kind,
-                         "fun": (lambda z, k=kind: problem.constraint_values(z, k)[0]),
+                         "fun": (lambda z, k=kind:
+                                 problem.constraint_values(z, k, jac=False)[0]),
                          "jac": (lambda z, k=kind: problem.constraint_values(z, k)[1])})
     best = {"f": np.inf, "z": None}
 
     def watch(z):
         if nlp_violation(problem, z) <= feasible_tol:
-            f = problem.objective(z)[0]
+            f = problem.objective_value(z)
             if f < best["f"]:
                 best.update(f=f, z=np.array(z, dtype=float))
 
@@ -202,8 +204,10 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
         watch(z)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            res = minimize(problem.objective, z, jac=True, method="SLSQP",
-                           bounds=problem.bounds(), constraints=cons, callback=watch,
+            # values and gradients apart: SLSQP's line search needs values alone
+            res = minimize(problem.objective_value, z, jac=problem.objective_gradient,
+                           method="SLSQP", bounds=problem.bounds(), constraints=cons,
+                           callback=watch,
                            options={"maxiter": maxiter or opts["maxiter"],
                                     "ftol": opts["ftol"]})
         iterations += int(res.nit)
@@ -213,7 +217,7 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
             break
     if best["z"] is not None:
         z = best["z"]
-    return {"z": z, "objective": float(problem.objective(z)[0]), "iterations": iterations,
+    return {"z": z, "objective": float(problem.objective_value(z)), "iterations": iterations,
             "evaluations": problem.n_evaluations - ev0, "time": time.perf_counter() - t0,
             "status": int(res.status), "message": str(res.message),
             "nlp_violation": nlp_violation(problem, z)}

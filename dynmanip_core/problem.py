@@ -71,21 +71,27 @@ def check_options(options: dict | None) -> dict:
     return opts
 
 
-def complex_step(fun, inputs, n_out_axis_first=True):
+def complex_step(fun, inputs, n_out_axis_first=True, values_only=False):
     """Values and partial derivatives of a vectorised function of several scalar inputs.
 
     ``fun(*inputs)`` -> array (m, ...) broadcasting over the inputs' shape; inputs are
-    arrays of equal shape S.  Returns (values (m, *S), partials (m, *S, k)).
+    arrays of equal shape S.  Returns (values (m, *S), partials (m, *S, k)), or (values,
+    None) if ``values_only``: then only the first perturbed copy is evaluated, whose real
+    parts are the values in both cases.
     """
     k = len(inputs)
+    nk = 1 if values_only else k
     base = [np.asarray(x, dtype=complex) for x in inputs]
     stacked = []
     for i in range(k):
-        pert = np.zeros((k,) + base[i].shape, dtype=complex)
-        pert[i] = 1j * CS_H
+        pert = np.zeros((nk,) + base[i].shape, dtype=complex)
+        if i < nk:
+            pert[i] = 1j * CS_H
         stacked.append(base[i][None] + pert)
     out = np.asarray(fun(*stacked))  # (m, k, *S)
     values = out[:, 0].real
+    if values_only:
+        return values, None
     partials = np.moveaxis(out.imag / CS_H, 1, -1)
     return values, partials
 
@@ -140,6 +146,25 @@ def parse_phases(phases: str):
     return keys, phases.endswith("f")
 
 
+class _Phase(dict):
+    """A phase's shared quantities at an iterate.  Its derivative entries (du, dpsi_dz,
+    ddpsi_dz) may be left out of a values-only iterate; the first use of one computes
+    them all (so a block that does not know about values-only evaluation still works)."""
+
+    DERIVATIVES = ("du", "dpsi_dz", "ddpsi_dz")
+
+    def __init__(self, values, complete):
+        super().__init__(values)
+        self._complete = complete
+
+    def __missing__(self, key):
+        if key in self.DERIVATIVES and self._complete is not None:
+            complete, self._complete = self._complete, None
+            complete()
+            return self[key]
+        raise KeyError(key)
+
+
 class ManipulationProblem:
     """The NLP for one task.  Build with :meth:`from_task`, then ``add_*`` blocks (the
     default set is added by :meth:`add_defaults`), then evaluate/solve."""
@@ -168,6 +193,7 @@ class ManipulationProblem:
         self._block_funs = []
         self._cache_key = None
         self._cache = None
+        self._grid = None
         self.n_evaluations = 0
         self._setup_geometry()
         for k in self.phase_keys:
@@ -297,17 +323,25 @@ class ManipulationProblem:
         return self.task.theta_limits or self.arm.theta_limits
 
     # ----------------------------------------------------------------- shared iterate
-    def _arm_samples(self, knots, T, t, dt_dz, dT_dz):
-        """theta, dtheta, ddtheta (3, m) at times t and their total derivatives (3, m, n)."""
+    def _arm_values(self, knots, T, t):
+        """theta and its derivatives of orders 0..3 (4, m) at times t, with the bases."""
         B = self.spline.bases(t, T, (0, 1, 2, 3))
         vals = np.stack([Bk @ knots for Bk in B])  # (4, m)
-        u = vals[:3]
+        return B, vals
+
+    def _arm_derivatives(self, B, vals, T, t, dt_dz, dT_dz):
+        """Total derivatives (3, m, n) of theta, dtheta, ddtheta at times t."""
         dT = self.spline.duration_derivative(vals, t, T)  # (3, m)
         du = np.zeros((3, len(t), self.n))
         for k in range(3):
             du[k, :, : self.K] = B[k]
         du += vals[1:][:, :, None] * dt_dz[None] + dT[:, :, None] * dT_dz[None, None, :]
-        return u, du
+        return du
+
+    def _arm_samples(self, knots, T, t, dt_dz, dT_dz):
+        """theta, dtheta, ddtheta (3, m) at times t and their total derivatives (3, m, n)."""
+        B, vals = self._arm_values(knots, T, t)
+        return vals[:3], self._arm_derivatives(B, vals, T, t, dt_dz, dT_dz)
 
     def _times(self, key, fractions, dur):
         """Sample times in phase ``key`` at the given fractions of it, with d t/dz."""
@@ -321,10 +355,32 @@ class ManipulationProblem:
         dt_dz[:, self.i_dur[key]] = fractions
         return start + fractions * dur[key], dt_dz
 
-    def iterate(self, z):
-        """All shared quantities at z (memoised)."""
+    def _grids(self):
+        """Constants of every iterate: sample fractions of a grasp phase and of the roll's
+        RK4 half-steps, the roll's RK4 steps, and its geometry."""
+        if self._grid is None:
+            sub = int(self.opts["roll_substeps"])
+            N = (self.p - 1) * sub
+            geom = None
+            if self.roll is not None:
+                from .roll import RollGeometry
+                geom = RollGeometry(P=self.roll["P"], beta=self.surface.angle,
+                                    vertex_B=self.roll["v_B"], rho=self.obj.rho,
+                                    mass=self.obj.mass, tangent=self.surface.tangent,
+                                    normal=self.surface.normal)
+            self._grid = {"frac": np.linspace(0.0, 1.0, self.p),
+                          "half": np.linspace(0.0, 1.0, 2 * N + 1), "N": N,
+                          "cs": sub // int(self.opts["roll_rows_per_sample"]), "geom": geom}
+        return self._grid
+
+    def iterate(self, z, jac=True):
+        """All shared quantities at z (memoised).  With ``jac`` False the derivative entries
+        (a phase's du, dpsi_dz, ddpsi_dz: the RK4 sensitivities above all) are left out
+        until first used; values are the same either way."""
         cache_key = np.asarray(z, dtype=float).tobytes()
         if cache_key == self._cache_key:
+            if jac:
+                self._derivatives(self._cache)
             return self._cache
         self.n_evaluations += 1
         knots, dur, mu = self.unpack(z)
@@ -333,35 +389,33 @@ class ManipulationProblem:
         for k in self.contact_phases:
             dT_dz[self.i_dur[k]] = 1.0
         it = {"z": np.asarray(z, dtype=float), "knots": knots, "dur": dur, "mu": mu, "T": T,
-              "dT_dz": dT_dz, "phase": {}}
-        frac = np.linspace(0.0, 1.0, self.p)
+              "dT_dz": dT_dz, "phase": {}, "has_jac": False, "values_only": False,
+              "_arm": {}}
+        grid = self._grids()
+
+        def complete():
+            self._derivatives(it)
         for key in self.contact_phases:
             if key == "roll":
-                sub = int(self.opts["roll_substeps"])
-                N = (self.p - 1) * sub
-                half = np.linspace(0.0, 1.0, 2 * N + 1)
-                t, dt_dz = self._times(key, half, dur)
-                u, du = self._arm_samples(knots, T, t, dt_dz, dT_dz)
-                from .roll import RollGeometry, integrate_roll
-                geom = RollGeometry(P=self.roll["P"], beta=self.surface.angle,
-                                    vertex_B=self.roll["v_B"], rho=self.obj.rho,
-                                    mass=self.obj.mass, tangent=self.surface.tangent,
-                                    normal=self.surface.normal)
+                from .roll import RollRK4
+                N, cs = grid["N"], grid["cs"]
+                t, dt_dz = self._times(key, grid["half"], dur)
+                B, vals = self._arm_values(knots, T, t)
+                u = vals[:3]
+                geom = grid["geom"]
                 h = dur[key] / N
-                dh = np.zeros(self.n)
-                dh[self.i_dur[key]] = 1.0 / N
-                y, dy = integrate_roll(geom, u.T, h, (self.roll["psi0"], 0.0),
-                                       np.moveaxis(du, 0, 1), dh, np.zeros((2, self.n)))
-                cs = sub // int(self.opts["roll_rows_per_sample"])
+                run = RollRK4(geom, u.T, h, (self.roll["psi0"], 0.0))
+                y = run.y
                 st = 2 * cs
-                it["phase"][key] = {"t": t[::st], "u": u[:, ::st], "du": du[:, ::st],
-                                    "psi": y[::cs, 0], "dpsi": y[::cs, 1],
-                                    "dpsi_dz": dy[::cs, 0], "ddpsi_dz": dy[::cs, 1],
-                                    "geom": geom}
+                it["phase"][key] = _Phase({"t": t[::st], "u": u[:, ::st],
+                                           "psi": y[::cs, 0], "dpsi": y[::cs, 1],
+                                           "geom": geom}, complete)
+                it["_roll"] = run
             else:
-                t, dt_dz = self._times(key, frac, dur)
-                u, du = self._arm_samples(knots, T, t, dt_dz, dT_dz)
-                it["phase"][key] = {"t": t, "u": u, "du": du}
+                t, dt_dz = self._times(key, grid["frac"], dur)
+                B, vals = self._arm_values(knots, T, t)
+                it["phase"][key] = _Phase({"t": t, "u": vals[:3]}, complete)
+            it["_arm"][key] = (B, vals, t, dt_dz)
         # arm state at t = 0 and at T (with derivatives)
         for name, tt, frac_T in (("start", 0.0, 0.0), ("end", T, 1.0)):
             dt_dz = (dT_dz * frac_T)[None]
@@ -374,7 +428,29 @@ class ManipulationProblem:
             du += vals[1:, 0][:, None] * dt_dz + dTd[:, 0][:, None] * dT_dz[None]
             it[name] = (vals[:3, 0], du)
         self._cache_key, self._cache = cache_key, it
+        if jac:
+            self._derivatives(it)
         return it
+
+    def _derivatives(self, it):
+        """Fill in an iterate's derivative entries (once)."""
+        if it["has_jac"]:
+            return
+        it["has_jac"] = True
+        for key in self.contact_phases:
+            ph = it["phase"][key]
+            B, vals, t, dt_dz = it["_arm"][key]
+            du = self._arm_derivatives(B, vals, it["T"], t, dt_dz, it["dT_dz"])
+            if key == "roll":
+                grid = self._grids()
+                N, cs = grid["N"], grid["cs"]
+                dh = np.zeros(self.n)
+                dh[self.i_dur[key]] = 1.0 / N
+                dy = it["_roll"].sensitivities(np.moveaxis(du, 0, 1), dh,
+                                               np.zeros((2, self.n)))
+                ph.update(du=du[:, ::2 * cs], dpsi_dz=dy[::cs, 0], ddpsi_dz=dy[::cs, 1])
+            else:
+                ph["du"] = du
 
     # ---------------------------------------------------------------- block machinery
     def _add(self, block: Block, fun):
@@ -531,10 +607,14 @@ class ManipulationProblem:
 
         def fun(it):
             ph = it["phase"][key]
-            u, du = ph["u"], ph["du"]
+            u = ph["u"]
             mu = np.full(u.shape[1], float(it["mu"]))
-            vals, parts = complex_step(sample, [u[0], u[1], u[2], mu])  # (6, p), (6, p, 4)
+            vals, parts = complex_step(sample, [u[0], u[1], u[2], mu],
+                                       values_only=it["values_only"])  # (6, p), (6, p, 4)
             vals = vals - margins
+            if parts is None:
+                return vals.reshape(-1), None
+            du = ph["du"]
             jac = np.einsum("mpk,kpn->mpn", parts[..., :3], du)
             if self.mu_free:
                 jac[..., self.i_mu] += parts[..., 3]
@@ -559,17 +639,20 @@ class ManipulationProblem:
 
         def fun(it):
             ph = it["phase"]["roll"]
-            u, du = ph["u"], ph["du"]
+            u = ph["u"]
             mu = np.full(u.shape[1], float(it["mu"]))
-            vals, parts = complex_step(sample, [u[0], u[1], u[2], ph["psi"], ph["dpsi"], mu])
-            jac = np.einsum("mpk,kpn->mpn", parts[..., :3], du)
-            jac += parts[..., 3:4] * ph["dpsi_dz"][None] + parts[..., 4:5] * ph["ddpsi_dz"][None]
-            if self.mu_free:
-                jac[..., self.i_mu] += parts[..., 5]
+            vals, parts = complex_step(sample, [u[0], u[1], u[2], ph["psi"], ph["dpsi"], mu],
+                                       values_only=it["values_only"])
             # cone and torque at every sample; psi bounds at interior samples only
             keep = np.ones(vals.shape, dtype=bool)
             keep[4:6, 0] = False
             keep[4:6, -1] = False
+            if parts is None:
+                return vals[keep], None
+            jac = np.einsum("mpk,kpn->mpn", parts[..., :3], ph["du"])
+            jac += parts[..., 3:4] * ph["dpsi_dz"][None] + parts[..., 4:5] * ph["ddpsi_dz"][None]
+            if self.mu_free:
+                jac[..., self.i_mu] += parts[..., 5]
             return vals[keep], jac[keep]
         n_obs = len(self.task.obstacles)
         ineq = self._add(Block("roll", "ineq", (6 + n_obs) * self.p_roll - 4,
@@ -612,7 +695,10 @@ class ManipulationProblem:
             ph = it["phase"]["roll"]
             vals, parts = complex_step(landing, [np.array([ph["psi"][-1]]),
                                                  np.array([ph["dpsi"][-1]]),
-                                                 np.array([float(it["mu"])])])
+                                                 np.array([float(it["mu"])])],
+                                       values_only=it["values_only"])
+            if parts is None:
+                return vals[:, 0], None
             jac = parts[:, 0, 0:1] * ph["dpsi_dz"][-1][None] \
                 + parts[:, 0, 1:2] * ph["ddpsi_dz"][-1][None]
             if self.mu_free:
@@ -623,6 +709,8 @@ class ManipulationProblem:
 
         def fun_done(it):
             ph = it["phase"]["roll"]
+            if it["values_only"]:
+                return np.array([ph["psi"][-1] - psi_goal]), None
             return np.array([ph["psi"][-1] - psi_goal]), ph["dpsi_dz"][-1][None]
         eq = self._add(Block("roll_completed", "eq", 1, "rad", "roll"), fun_done)
         return ineq, land, eq
@@ -832,14 +920,19 @@ class ManipulationProblem:
             if last == "roll":
                 ph = it["phase"]["roll"]
                 psi, dpsi = ph["psi"][-1], ph["dpsi"][-1]
-                dpsi_dz, ddpsi_dz = ph["dpsi_dz"][-1], ph["ddpsi_dz"][-1]
             else:
                 psi = dpsi = 0.0
-                dpsi_dz = ddpsi_dz = np.zeros(self.n)
             tf = it["dur"]["flight"]
             vals, parts = complex_step(fun_r, [np.array([u[0]]), np.array([u[1]]),
                                                np.array([psi]), np.array([dpsi]),
-                                               np.array([tf]), np.array([float(it["mu"])])])
+                                               np.array([tf]), np.array([float(it["mu"])])],
+                                       values_only=it["values_only"])
+            if parts is None:
+                return vals[:, 0], None
+            if last == "roll":
+                dpsi_dz, ddpsi_dz = ph["dpsi_dz"][-1], ph["ddpsi_dz"][-1]
+            else:
+                dpsi_dz = ddpsi_dz = np.zeros(self.n)
             vals, parts = vals[:, 0], parts[:, 0]  # (m,), (m, 6)
             d_mu = np.eye(self.n)[self.i_mu] if self.mu_free else np.zeros(self.n)
             dq = np.stack([du[0], du[1], dpsi_dz, ddpsi_dz, np.eye(self.n)[i_f], d_mu])
@@ -856,10 +949,14 @@ class ManipulationProblem:
         return blocks
 
     def _flight_part(self, it, a, b):
-        if "flight_vals" not in it:
-            it["flight_vals"] = self._flight_eval(it)
-        vals, jac = it["flight_vals"]
-        return vals[a:b], jac[a:b]
+        key = "flight_values" if it["values_only"] else "flight_vals"
+        if key not in it:
+            if "flight_vals" in it:  # values wanted, and the full evaluation is at hand
+                it[key] = (it["flight_vals"][0], None)
+            else:
+                it[key] = self._flight_eval(it)
+        vals, jac = it[key]
+        return vals[a:b], None if jac is None else jac[a:b]
 
     def add_defaults(self):
         """The constraint set of paper section 5.1.2 for this task's phases."""
@@ -887,14 +984,16 @@ class ManipulationProblem:
         return self._add(Block("end_angle", "ineq", 2, "rad"), fun_end)
 
     # ------------------------------------------------------------------ evaluation
-    def objective(self, z):
-        it = self.iterate(z)
+    def objective(self, z, jac=True):
+        """(f, gradient) at z; (f, None) if not ``jac``."""
+        it = self.iterate(z, jac=jac)
         task = self.task
         f = 0.0
-        g = np.zeros(self.n)
+        g = np.zeros(self.n) if jac else None
         if task.objective in ("min_mu", "mix") and self.mu_free:
             f += it["mu"]
-            g[self.i_mu] = 1.0
+            if jac:
+                g[self.i_mu] = 1.0
         if task.objective in ("impact_velocity", "mix"):
             if self.roll is None:
                 raise ValueError(f"task {task.name!r}: objective {task.objective!r} needs a roll")
@@ -904,12 +1003,34 @@ class ManipulationProblem:
             w = task.objective_weight if task.objective == "mix" else 1.0
             v_imp = L * ph["dpsi"][-1] / vs
             f += w * v_imp ** 2
-            g += w * 2 * v_imp * L / vs * ph["ddpsi_dz"][-1]
+            if jac:
+                g += w * 2 * v_imp * L / vs * ph["ddpsi_dz"][-1]
         return f, g
 
-    def constraint_values(self, z, kind):
-        it = self.iterate(z)
+    def objective_value(self, z):
+        return self.objective(z, jac=False)[0]
+
+    def objective_gradient(self, z):
+        return self.objective(z)[1]
+
+    def constraint_values(self, z, kind, jac=True):
+        """Stacked values (m,) and Jacobian (m, n) of the blocks of ``kind`` at z; with
+        ``jac`` False (values, None), skipping the derivatives (same values)."""
+        it = self.iterate(z, jac=jac)
         key = "vals_" + kind
+        if not jac:
+            if key in it:
+                return it[key][0], None
+            vkey = "values_" + kind
+            if vkey not in it:
+                it["values_only"] = True
+                try:
+                    vals = [fun(it)[0] for block, fun in zip(self.blocks, self._block_funs)
+                            if block.kind == kind]
+                finally:
+                    it["values_only"] = False
+                it[vkey] = np.concatenate(vals) if vals else np.zeros(0)
+            return it[vkey], None
         if key not in it:
             vals, jacs = [], []
             for block, fun in zip(self.blocks, self._block_funs):
