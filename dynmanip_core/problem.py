@@ -18,7 +18,12 @@ Derivatives are exact:
   difference is taken (f'(x) = Im f(x + i h) / h with h = 1e-30).
 
 One evaluation computes every block at an iterate and is memoised, so objective,
-constraints and their Jacobians share it.
+constraints and their Jacobians share it.  Where a solver asks for values alone (SLSQP's
+line search, the restoration's residual), ``constraint_values(z, kind, jac=False)`` and
+``objective_value`` skip the Jacobians: the blocks evaluate only the first complex-step copy
+(whose real parts are the values) and the iterate leaves out its derivative entries (the
+RK4 sensitivities above all) until something uses them.  The values are the same to the
+last bit either way.
 """
 from __future__ import annotations
 
