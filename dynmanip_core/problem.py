@@ -116,8 +116,9 @@ def settle_angle(obj, vertex, psi):
 
 def _cmin(arrays):
     """Elementwise minimum by real part of complex-step arrays (the derivative follows the
-    smallest term: a piecewise-smooth min)."""
-    stack = np.stack(arrays)
+    smallest term: a piecewise-smooth min).  ``arrays``: a sequence, or one array stacked
+    along axis 0."""
+    stack = arrays if isinstance(arrays, np.ndarray) else np.stack(arrays)
     k = np.argmin(stack.real, axis=0)
     return np.take_along_axis(stack, k[None], axis=0)[0]
 
@@ -168,6 +169,12 @@ class _Phase(dict):
             complete()
             return self[key]
         raise KeyError(key)
+
+    def get(self, key, default=None):
+        try:
+            return self[key]
+        except KeyError:
+            return default
 
 
 class ManipulationProblem:
