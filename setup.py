@@ -17,7 +17,7 @@ setup(
         ('share/' + package_name + '/launch', sorted(glob('launch/*'))),
     ],
     python_requires='>=3.11',
-    install_requires=['numpy', 'scipy>=1.16.3', 'pyyaml', 'matplotlib'],
+    install_requires=['numpy', 'scipy>=1.16.3', 'pyyaml', 'matplotlib', 'threadpoolctl'],
     extras_require={'test': ['pytest', 'pytest-timeout', 'sympy']},
     zip_safe=True,
     maintainer='dynmanip maintainers',

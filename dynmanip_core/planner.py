@@ -14,6 +14,7 @@ import warnings
 
 import numpy as np
 from scipy.optimize import least_squares, minimize
+from threadpoolctl import threadpool_limits
 
 from .bspline import UniformCubicBSpline
 from .contact import pose_on_surface
@@ -279,7 +280,19 @@ def _plan_uncached(library, name, item, overrides, progress, n_random, options) 
 
 def plan_task(library: Library, task: Task, progress=None, n_random: int = 4,
               options: dict | None = None) -> Plan:
-    """Multi-start SQP for one primitive; the best re-checked start wins."""
+    """Multi-start SQP for one primitive; the best re-checked start wins.
+
+    BLAS runs on one thread while it plans.  SLSQP's subproblem and the restoration's least
+    squares go through LAPACK, whose multi-threaded kernels split sums differently and so
+    round differently; SQP amplifies the last bits into another path, and a task's answer
+    would depend on the machine's thread count (the throw with and without its wind-back,
+    the rolling throw at mu 1.23 or 1.00).  On matrices of a few hundred rows by a dozen
+    columns one thread is no slower (bench/RESULTS.md, "BLAS threads")."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _plan_task(library, task, progress, n_random, options)
+
+
+def _plan_task(library, task, progress, n_random, options) -> Plan:
     if task.object not in library.objects:
         raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
     obj = library.objects[task.object]
