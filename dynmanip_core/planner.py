@@ -592,7 +592,10 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
             mus.append(float(need))
             tau = inverse_dynamics(arm, dth, ddth, object_torque(x, F_W, obj.inertia * ddth))
             v = point_velocity(th, dth, ec["c_L"])
-            arm_chunks.append((t, th, dth, ddth, tau, [f"carry{i}"] * len(t)))
+            # the carry's first sample is the previous step's last one: keep times increasing
+            k0 = 1 if arm_chunks else 0
+            arm_chunks.append((t[k0:], th[k0:], dth[k0:], ddth[k0:], tau[k0:],
+                               [f"carry{i}"] * (len(t) - k0)))
             obj_chunks.append((t, x[:, 0], x[:, 1], th + ec["phi_L"], v[:, 0], v[:, 1], dth,
                                ["grasp"] * len(t)))
             phases.append({"name": f"carry{i}", "mode": "grasp", "start": t[0], "end": t[-1],
