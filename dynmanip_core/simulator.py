@@ -1420,6 +1420,9 @@ def _planned_modes(plan) -> list:
     return out
 
 
+SETTLE_HOP = 2e-3  # s: while settling after a touchdown, a flight this short is a hop
+
+
 def _first_unplanned(events, planned, sim_result):
     """The first event that the plan's phase sequence ``planned`` ([(mode, start)] or
     [mode]) does not contain.
@@ -1428,7 +1431,9 @@ def _first_unplanned(events, planned, sim_result):
     touches down where the plan has it land (a catch, or the end of a roll), it may rock
     (roll <-> grasp about the landing edge's ends) until the next planned phase starts: the
     planner assumes no rebound, the simulator's plastic impacts let a tall object rock and
-    settle, and whether it settles on the goal is judged by the final pose.
+    settle, and whether it settles on the goal is judged by the final pose.  A touchdown
+    planned flat meets the arm one corner first: if that corner lifts again and the object
+    lands within :data:`SETTLE_HOP` (a hop onto its flat edge), that is settling too.
     """
     planned = [(p, None) if isinstance(p, str) else tuple(p) for p in planned]
     idx, settling = 0, False
@@ -1436,7 +1441,13 @@ def _first_unplanned(events, planned, sim_result):
     def next_start():
         return planned[idx + 1][1] if idx + 1 < len(planned) else None
 
-    for ev in events:
+    events = list(events)
+    for k, ev in enumerate(events):
+        if settling and (ev.from_mode, ev.to_mode) == ("roll", "flight") \
+                and k + 1 < len(events) and events[k + 1].from_mode == "flight" \
+                and events[k + 1].to_mode in ("roll", "grasp") \
+                and events[k + 1].t - ev.t <= SETTLE_HOP:
+            continue  # a hop; the landing that ends it is a touchdown (below)
         if ev.to_mode in ("slip", "roll-slip", "landed"):
             return ev
         nxt = planned[idx + 1][0] if idx + 1 < len(planned) else None

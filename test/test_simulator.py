@@ -571,6 +571,12 @@ def _ev(t, a, b):
     (["grasp", "flight"], [_ev(1, "grasp", "flight"), _ev(2, "flight", "landed")],
      "landed", 1),  # landed on the floor
     (["grasp", "flight"], [_ev(1, "grasp", "flight")], "flight", "missed catch"),
+    ([("grasp", 0.0), ("flight", 1.0), ("grasp", 2.0)],
+     [_ev(1, "grasp", "flight"), _ev(1.9, "flight", "roll"), _ev(1.9, "roll", "flight"),
+      _ev(1.9002, "flight", "grasp")], "grasp", None),  # a flat catch: corner, hop, flat
+    ([("grasp", 0.0), ("flight", 1.0), ("grasp", 2.0)],
+     [_ev(1, "grasp", "flight"), _ev(1.9, "flight", "roll"), _ev(1.9, "roll", "flight"),
+      _ev(1.95, "flight", "grasp")], "grasp", 2),  # bounced off for 50 ms: not a hop
 ])
 def test_replay_names_the_first_unplanned_event(planned, events, final, expected):
     from dynmanip_core.simulator import _first_unplanned
