@@ -145,12 +145,29 @@ tasks:
         flight: [0.1, 1.0]
 
   # ---- The demo sequence's primitives: one block from the table to a rolling throw -------
-  # Each starts where the one before it ends (plan_sequence checks it).  assumption: angles,
-  # positions and over-rotations chosen so that every step lands on a surface long enough.
-  # After the snatch the block lies on its long face (edge 2) on the palm from s = 0.022 m.
-  # demo_throw: tossed off the palm onto the top face, about a quarter turn counter-clockwise
-  # onto its short face (edge 1, from s = 0.95 m), touching down on that face's back corner
-  # (vertex 1) over-rotated by 0.4 rad, as in the throw.
+  # Each starts where the one before it ends (plan_sequence checks it).  After the snatch
+  # (and the carry to -0.7 rad) the block lies on its long face (edge 2) on the palm from
+  # s = 0.022 m.
+  # assumption (which faces): a roll of the block in grasp starts with the contact force
+  # through the pivot corner; the force must then lean from the normal by about
+  # atan(half the face / the CM height): mu >= 0.038 / 0.025 = 1.52 to tip it off a long
+  # face, mu >= 0.025 / 0.038 = 0.66 to tip it off a short face (the paper's bound of 1.0 for
+  # the cube).  The roll must end on the face the rolling throw starts from, so one of the
+  # two needs mu >= 1.5.  The demo puts it in the roll (long face onto short face, planned
+  # mu 1.59) and lets the rolling throw start standing on a short face (mu 0.66, its bound);
+  # in the first design's order (short onto long, mu 0.76, then a rolling throw off the long
+  # face, edge 2 from s = 1.0 m) the rolling throw found no plan in 8 starts.
+  # demo_throw: tossed off the palm onto the top face, a third of a turn counter-clockwise,
+  # landing flat on edge 0 (its old top face) from s = 0.85 m with the arm at rest at
+  # -0.2 rad.  assumption (catch pose): chosen inside the set of poses a release from the
+  # palm reaches (a sweep of release angle, speed and catch angle, README "The demo"): the
+  # block is in grasp until release, so (theta_r, dtheta_r) fix its flight, and a landing on
+  # its short face as first designed (vertex 1 at s = 0.95 m, over-rotated 0.4 rad, arm at
+  # -0.3 rad) is reached only by a release that leaves the block pivoting on that corner at
+  # 12 to 14 rad/s: the pivot's normal force turns negative before the face lands (the block
+  # would fly off its corner), which no mu holds.  A flat landing is a line impact that stops
+  # the block at once; this one needs mu ~0.1 (release at 0.02 rad and 4.1 rad/s, 0.52 s of
+  # flight; the block falls at 2.7 m/s, nearly along the surface normal).
   demo_throw:
     description: "demo: throw the block from the palm onto the top face (gf)"
     object: block
@@ -164,27 +181,33 @@ tasks:
       dtheta: 0.0
       contact: {surface: palm, s: 0.022, edge: 2}
     goal:
-      catch: {theta: -0.3, surface: top, vertex: 1, s: 0.95, psi: -1.1707963267948966}
+      catch: {theta: -0.2, surface: top, vertex: 0, s: 0.85, psi: 0.0}
     limits:
       durations:
         g1: [0.1, 1.5]
         flight: [0.1, 1.0]
 
-  # demo_roll: standing on its short face (edge 1 from s = 0.95 m), the block tips clockwise
-  # over its front corner (vertex 2) onto its long face (edge 2).
+  # demo_roll: lying on edge 0 from s = 0.85 m (where the throw put it; the carry brings the
+  # arm to 0 rad), the block tips clockwise over its front corner (vertex 1, s = 0.926 m)
+  # onto its short face (edge 1, from s = 0.926 m).  assumption: samples 30 (not 20): at 20
+  # the solver's roll integration ends 2.3 mrad off the re-check's 4x finer one, over its
+  # 2 mrad tolerance.  Known gap (README): the minimum-mu roll lasts 0.75 s and lingers near
+  # the tipping point (CM over vertex 1), where a replay's small onset delay grows about
+  # e^(14 t); replayed, it lands 60 ms early and tips on onto edge 2.  Shorter rolls
+  # (limits.durations.roll up to 0.3 s or 0.5 s) need mu 3 or find no plan.
   demo_roll:
-    description: "demo: tip the block from its short face onto its long face (grg)"
+    description: "demo: tip the block from its long face onto its short face (grg)"
     object: block
     phases: grg
     knots: 9
-    samples: 20
+    samples: 30
     objective: min_mu
     mu_max: 3.0
     initial:
       theta: 0.0
       dtheta: 0.0
-      contact: {surface: top, s: 0.95, edge: 1}
-    roll: {to_edge: 2}
+      contact: {surface: top, s: 0.85, edge: 0}
+    roll: {to_edge: 1}
     limits:
       theta_end: [-0.3, 0.3]
       durations:
@@ -193,9 +216,9 @@ tasks:
         g2: [0.1, 1.5]
     end_at_rest: true
 
-  # demo_rolling_throw: from its long face (edge 2 from s = 1.0 m) the block rolls on its
-  # front corner (vertex 3), is released, turns half a revolution clockwise and lands flat
-  # on edge 0 with vertex 0 where vertex 2 was (psi = -2 pi).
+  # demo_rolling_throw: standing on its short face (edge 1 from s = 0.926 m) the block rolls
+  # on its front corner (vertex 2), is released, turns half a revolution clockwise and lands
+  # flat on its other short face (edge 3) with vertex 3 where vertex 1 was (psi = -3 pi / 2).
   demo_rolling_throw:
     description: "demo: rolling throw of the block, half a turn, landing in place (grf)"
     object: block
@@ -207,10 +230,10 @@ tasks:
     initial:
       theta: 0.0
       dtheta: 0.0
-      contact: {surface: top, s: 1.0, edge: 2}
-    roll: {to_edge: 3}
+      contact: {surface: top, s: 0.926, edge: 1}
+    roll: {to_edge: 2}
     goal:
-      catch: {theta: 0.0, surface: top, vertex: 0, s: 1.0, psi: -6.283185307179586}
+      catch: {theta: 0.0, surface: top, vertex: 3, s: 0.926, psi: -4.71238898038469}
     limits:
       durations:
         g1: [0.1, 1.5]

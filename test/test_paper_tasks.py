@@ -82,14 +82,17 @@ def test_rolling_throw_mu_near_the_geometric_bound(library):
     assert abs(p.mu - 1.0) <= 0.02
 
 
-DEMO_PLANS = pytest.mark.xfail(
-    strict=True, reason="known: the demo sequence's palm-to-top throw (demo_throw) does not "
-    "plan yet, so neither does the sequence (README)")
-
+# Whichever demo test runs first plans the whole sequence (snatch, throw, roll, rolling
+# throw: about 3 to 6 minutes on a loaded 2-core machine), more than the default limit.
+DEMO_TIME = pytest.mark.timeout(1200)
+DEMO_REPLAY = pytest.mark.xfail(
+    strict=True, reason="known: the demo's roll (demo_roll, long face onto short face, "
+    "mu 1.59) lingers near its tipping point; replayed, a few ms of late roll onset grow "
+    "there until the block lands early and tips on over onto the next face (README)")
 
 
 @pytest.mark.parametrize("name", ["snatch", "throw", "roll", "rolling_throw",
-                                  pytest.param("demo", marks=DEMO_PLANS)])
+                                  pytest.param("demo", marks=[DEMO_TIME, DEMO_REPLAY])])
 def test_replay_reaches_goal_with_mu_5_percent_above(library, name):
     p = planned(library, name)
     assert p.success, p.message
@@ -100,7 +103,7 @@ def test_replay_reaches_goal_with_mu_5_percent_above(library, name):
     assert unplanned_before_touchdown(p, r) is None, r.message
 
 
-@pytest.mark.parametrize("name", PAPER_TASKS + [pytest.param("demo", marks=DEMO_PLANS)])
+@pytest.mark.parametrize("name", PAPER_TASKS + [pytest.param("demo", marks=DEMO_TIME)])
 def test_replay_detects_failure_with_mu_10_percent_below(library, name):
     p = planned(library, name)
     assert p.success, p.message
@@ -110,7 +113,7 @@ def test_replay_detects_failure_with_mu_10_percent_below(library, name):
                                                            "flight", "landed", "grasp")
 
 
-@DEMO_PLANS
+@DEMO_TIME
 def test_demo_sequence_plans_every_step(library):
     p = planned(library, "demo")
     assert p.success, p.message
