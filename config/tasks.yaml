@@ -191,9 +191,11 @@ tasks:
   # arm to 0 rad), the block tips clockwise over its front corner (vertex 1, s = 0.926 m)
   # onto its short face (edge 1, from s = 0.926 m).  assumption: samples 30 (not 20): at 20
   # the solver's roll integration ends 2.3 mrad off the re-check's 4x finer one, over its
-  # 2 mrad tolerance.  Known gap (README): the minimum-mu roll lasts 0.75 s and lingers near
-  # the tipping point (CM over vertex 1), where a replay's small onset delay grows about
-  # e^(14 t); replayed, it lands 60 ms early and tips on onto edge 2.  Shorter rolls
+  # 2 mrad tolerance.  Known gap (README): edge 1 lands at 12.8 rad/s, and vertex 2's
+  # plastic impact leaves ~7.0 rad/s about vertex 2, near the ~7.3 rad/s that tips the
+  # standing block over it (the roll-landing rows check only that the impulse sticks); and
+  # the 0.75 s roll lingers near the tipping point (CM over vertex 1), where a replay's small
+  # onset delay grows about e^(14 t).  Replayed, it tips on onto edge 2.  Shorter rolls
   # (limits.durations.roll up to 0.3 s or 0.5 s) need mu 3 or find no plan.
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"

@@ -87,8 +87,8 @@ def test_rolling_throw_mu_near_the_geometric_bound(library):
 DEMO_TIME = pytest.mark.timeout(1200)
 DEMO_REPLAY = pytest.mark.xfail(
     strict=True, reason="known: the demo's roll (demo_roll, long face onto short face, "
-    "mu 1.59) lingers near its tipping point; replayed, a few ms of late roll onset grow "
-    "there until the block lands early and tips on over onto the next face (README)")
+    "mu 1.59) lands its short face at 12.8 rad/s and lingers near its tipping point; "
+    "replayed, the block tips on over the far corner onto the next face (README)")
 
 
 @pytest.mark.parametrize("name", ["snatch", "throw", "roll", "rolling_throw",
