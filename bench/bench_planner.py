@@ -483,7 +483,9 @@ def report(info, args, results, scaling, tasks, blas=None) -> str:
         w("")
         w("SLSQP's subproblem and the restoration's least squares call LAPACK/BLAS "
           "(OpenBLAS here) on matrices of a few hundred rows by about ten columns; this "
-          "measures what BLAS threads cost or gain there.  The first task-shaped start of "
+          "measures what BLAS threads cost or gain there.  (`planner.plan_task` pins BLAS "
+          "to one thread, for answers that do not depend on the thread count; this probe "
+          "calls `solve_start` directly, outside that pin.)  The first task-shaped start of "
           "each task, "
           "median of 3, each in a fresh process, with the BLAS threads as inherited ("
           + ", ".join(f"{k}={v}" for k, v in inherited.items()) + ") and limited to one:")
