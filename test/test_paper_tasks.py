@@ -20,12 +20,6 @@ PAPER_MU = {"snatch": 0.609, "throw": 0.156, "rolling_throw": 1.011}
 
 pytestmark = pytest.mark.slow
 
-ROLLING_THROW_MU = pytest.mark.xfail(
-    strict=True, reason="known: the planner's best rolling throw needs mu 1.23, not the "
-    "paper's 1.011 (a local optimum bound by the roll's cones early in the roll; the plans "
-    "found near 1.0 fail in replay; README)")
-
-
 @pytest.fixture(scope="module")
 def library():
     return load_library()
@@ -72,12 +66,10 @@ def test_paper_task_plans_and_passes_recheck(library, name):
     assert verify_plan(library, p)["feasible"]
 
 
-@ROLLING_THROW_MU
 def test_rolling_throw_mu_near_the_geometric_bound(library):
     """The paper: mu must exceed 1.0 to apply a clockwise torque through the rolling vertex
     of the cube (flush on its face, the contact force must lean 45 degrees from the normal).
-    The bound binds only if that torque is needed while the face is still flush; the planner
-    does not always find the bound (see README)."""
+    The bound binds only if that torque is needed while the face is still flush (README)."""
     p = planned(library, "rolling_throw")
     assert p.success, p.message
     assert abs(p.mu - 1.0) <= 0.02
