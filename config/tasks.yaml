@@ -123,9 +123,8 @@ tasks:
   # (vertex 2 at s = 0.80 m, psi = -pi).  A flat landing is a plastic line impact that stops
   # the spinning cube at once if its impulse fits the edge's friction cone; landing on a
   # corner instead would leave it pivoting at ~10 rad/s, which no friction below 3 holds.
-  # What binds the plan's mu (1.003, from a start with a long grasp and roll) are the roll's
-  # friction cones 16 ms into the roll, with the cube still flush; the release is made by the
-  # arm's brake while the pin still presses 0.3 m g (planner option release_margin; README).
+  # What binds the plan's mu (1.23) are the roll's friction cones early in the roll, with the
+  # cube still nearly flush; the flat landing itself needs only |v_x / v_y| ~ 0.06 (README).
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube

@@ -112,24 +112,11 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
     else:
         shapes.append(np.zeros(K))
         shapes.append(0.2 * np.sin(np.pi * x))
-    n_shaped = len(shapes)
-    variants = [(shape, durs) for shape in shapes]
-    if ph == "grf":
-        # a rolling throw turns its object a long way on one vertex before the release (half
-        # a revolution for the cube): the same swings again, with more time for the grasp and
-        # the roll than the default guesses (the starts near the paper's mu 1.0 come from here)
-        long = dict(durs)
-        for k, guess in (("g1", 0.8), ("roll", 0.4)):
-            lo, hi = problem.duration_bounds(k)
-            long[k] = min(max(guess, lo), hi)
-        variants += [(shape, long) for shape in shapes]
-        n_shaped *= 2
     rng = np.random.default_rng(seed)
     for _ in range(n_random):
-        variants.append((np.cumsum(rng.normal(0.0, 0.15, K)), durs))
+        shapes.append(np.cumsum(rng.normal(0.0, 0.15, K)))
     starts = []
-    for i, (shape, durs) in enumerate(variants):
-        T = sum(durs[k] for k in problem.contact_phases)
+    for i, shape in enumerate(shapes):
         if isinstance(shape, tuple):  # a time profile theta0 + f(t / T): fit the knots,
             tt = np.linspace(0.0, T, 4 * K)  # the start state weighted to hold exactly
             B0, B1 = spline.bases(np.array([0.0]), T, (0, 1))
@@ -146,7 +133,7 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
         z = list(knots) + [durs[k] for k in problem.phase_keys]
         if problem.mu_free:
             z.append(min(1.0, task.mu_max))
-        starts.append(("shaped" if i < n_shaped else "random", np.array(z)))
+        starts.append(("shaped" if i < len(shapes) - n_random else "random", np.array(z)))
     return starts
 
 
@@ -316,8 +303,7 @@ def _plan_task(library, task, progress, n_random, options) -> Plan:
         # pivot, settling), then the whole problem from there (a continuation: the
         # touchdown rows are stiff and mislead SQP from a far-off guess)
         relaxed = ManipulationProblem(library.arm, obj, task,
-                                      {**(options or {}), "catch_impact": False,
-                                       "release_margin": 0.0})
+                                      {**(options or {}), "catch_impact": False})
         relaxed.add_defaults()
     t_start = time.perf_counter()
     runs = []

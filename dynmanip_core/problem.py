@@ -61,9 +61,6 @@ PLANNER_DEFAULTS = {
     "tip_margin": 0.03,  # m g: the same for the end normal forces of a line contact, which
     #                     no friction margin protects (their sign alone decides a tip)
     "catch_impact": True,  # model the touchdown (impact, pivot, settling) of a catch
-    "release_margin": 0.3,  # m g: a roll that ends in a release (the rolling throw) must
-    #                         still press on its pivot by this much at the release, so that
-    #                         the arm's brake releases it, not the pivot force fading to 0
     "maxiter": 150,
     "ftol": 1e-10,
 }
@@ -674,8 +671,6 @@ class ManipulationProblem:
                                "m g (cone); peak torque; rad (psi bounds)", "roll"), fun)
 
         if "g2" not in self.contact_phases:  # a rolling throw releases mid-roll
-            if self.opts["release_margin"] > 0:
-                return ineq, self.add_roll_release()
             return (ineq,)
 
         # The landing edge's far vertex w strikes the arm (relative to which the object turns
@@ -731,46 +726,6 @@ class ManipulationProblem:
             return np.array([ph["psi"][-1] - psi_goal]), ph["dpsi_dz"][-1][None]
         eq = self._add(Block("roll_completed", "eq", 1, "rad", "roll"), fun_done)
         return ineq, land, eq
-
-    def add_roll_release(self):
-        """The release of a roll (the rolling throw) is made by the arm's brake: at the
-        roll's last sample the pin still presses on the object with a normal force of at
-        least ``release_margin`` m g.  Released as that force fades to zero instead, the
-        object leaves with its friction ratio rising steeply, and a few ms of lag in the
-        roll (an onset a little late) end in a slip just before the release."""
-        obj = self.obj
-        m, rho = obj.mass, obj.rho
-        P, v = self.roll["P"], self.roll["v_B"]
-        beta = self.surface.angle
-        D = rho ** 2 + float(v @ v)
-        n_s = self.surface.normal
-        mg = m * GRAVITY
-        margin = float(self.opts["release_margin"])
-
-        def fn(th, dth, ddth, psi, dpsi):
-            cb, sb = np.cos(beta + psi), np.sin(beta + psi)
-            rx = cb * v[0] - sb * v[1]
-            ry = sb * v[0] + cb * v[1]
-            st, ct = np.sin(th), np.cos(th)
-            ax = -ddth * P[1] - dth ** 2 * P[0] + GRAVITY * st
-            ay = ddth * P[0] - dth ** 2 * P[1] + GRAVITY * ct
-            alpha = (rx * ay - ry * ax) / D
-            w2 = (dth + dpsi) ** 2
-            Fx = m * (ax + alpha * ry + w2 * rx)
-            Fy = m * (ay - alpha * rx + w2 * ry)
-            return np.stack([(Fx * n_s[0] + Fy * n_s[1]) / mg - margin])
-
-        def fun(it):
-            ph = it["phase"]["roll"]
-            u, du = ph["u"][:, -1:], ph["du"][:, -1]
-            vals, parts = complex_step(fn, [u[0], u[1], u[2], ph["psi"][-1:],
-                                            ph["dpsi"][-1:]])
-            parts = parts[:, 0]  # (1, 5)
-            jac = parts[:, :3] @ du + parts[:, 3:4] * ph["dpsi_dz"][-1][None] \
-                + parts[:, 4:5] * ph["ddpsi_dz"][-1][None]
-            return vals[:, 0], jac
-        return self._add(Block("roll_release", "ineq", 1, "m g (pin normal force)", "roll"),
-                         fun)
 
     # flight ------------------------------------------------------------------------------
     def _release_fun(self):

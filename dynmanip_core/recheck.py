@@ -109,11 +109,6 @@ def recheck(problem, z, density: int = 4) -> dict:
             need_mu = max(need_mu, float(np.max(np.abs(Ft) / np.maximum(Fn, 1e-12))))
             add("roll.psi_bounds", max(np.max(r["lo"] - psi[1:-1]), np.max(psi[1:-1] - r["hi"])),
                 "angle")
-            if "g2" not in problem.contact_phases and opts.get("release_margin", 0.0) > 0:
-                # released from the roll: the pin still presses at the release (the brake
-                # releases the object, not a fading pin force)
-                add("roll.release_force", opts["release_margin"] - Fn[-1] / (obj.mass * GRAVITY),
-                    "force")
             if "g2" in problem.contact_phases:
                 add("roll_completed", abs(psi[-1] - r["psi_goal"]), "angle")
                 # the landing edge's far vertex strikes: a sticking plastic impact

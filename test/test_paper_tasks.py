@@ -82,7 +82,8 @@ def test_paper_task_plans_and_passes_recheck(library, name):
 def test_rolling_throw_mu_near_the_geometric_bound(library):
     """The paper: mu must exceed 1.0 to apply a clockwise torque through the rolling vertex
     of the cube (flush on its face, the contact force must lean 45 degrees from the normal).
-    The bound binds only if that torque is needed while the face is still flush (README)."""
+    The bound binds only if that torque is needed while the face is still flush; the planner
+    does not always find the bound (see README)."""
     p = planned(library, "rolling_throw")
     assert p.success, p.message
     assert abs(p.mu - 1.0) <= 0.02

@@ -259,16 +259,14 @@ BLOCKS_BY_PHASES = {
     "gf": ["initial_state", "speed_limits", "grasp[g1]", "release_goal", "catch"],
     "grg": ["initial_state", "speed_limits", "grasp[g1]", "roll", "roll_landing",
             "roll_completed", "grasp[g2]"],
-    "grf": ["initial_state", "speed_limits", "grasp[g1]", "roll", "roll_release", "release_goal",
-            "catch"],
+    "grf": ["initial_state", "speed_limits", "grasp[g1]", "roll", "release_goal", "catch"],
 }
 KINDS = {"initial_state": "eq", "speed_limits": "ineq", "grasp[g1]": "ineq",
          "grasp[g2]": "ineq", "roll": "ineq", "roll_landing": "ineq", "roll_completed": "eq",
-         "roll_release": "ineq",
          "release_goal": "eq",
          "catch": "ineq", "end_at_rest": "eq", "end_angle": "ineq"}
 PHASE_OF = {"grasp[g1]": "g1", "grasp[g2]": "g2", "roll": "roll", "roll_landing": "roll",
-            "roll_completed": "roll", "roll_release": "roll",
+            "roll_completed": "roll",
             "release_goal": "flight", "catch": "flight"}
 
 
@@ -283,39 +281,8 @@ def expected_sizes(task, K, p):
             # the roll's psi bounds are left out at its first and last sample
             "roll": (6 + n_obs) * p_roll - 4, "roll_completed": 1,
             "roll_landing": 2,  # the landing edge's impulse inside the friction cone
-            "roll_release": 1,  # the pin's normal force at a release from the roll
             "release_goal": 3,  # x, y, phi of the catch pose
             "end_at_rest": 2, "end_angle": 2, "catch": p - 2}
-
-
-def test_roll_release_row_is_the_pin_force_at_the_release():
-    # the rolling throw's release row: the pin's normal force at the roll's last sample, from
-    # the roll module's own dynamics, less release_margin (m g); the re-check reports it
-    from dynmanip_core.model import GRAVITY
-    from dynmanip_core.roll import RollGeometry, roll_dynamics
-    problem = build("rolling_throw")
-    z = design_points(problem)[1]
-    it = problem.iterate(z)
-    ph = it["phase"]["roll"]
-    r = problem.roll
-    geom = RollGeometry.make(problem.obj, problem.surface, r["vertex"], r["s"])
-    th, dth, ddth = ph["u"][:, -1:]
-    dyn = roll_dynamics(geom, th, dth, ddth, ph["psi"][-1:], ph["dpsi"][-1:])
-    want = dyn["F_S"][0, 1] / (problem.obj.mass * GRAVITY) - PLANNER_DEFAULTS["release_margin"]
-    got = evaluate_all(problem, z)["roll_release"][0]
-    np.testing.assert_allclose(got, [want], rtol=1e-10, atol=1e-12)
-    # the re-check's own item, from its denser roll: violated by (margin - F_n / m g)
-    task = LIB.tasks["rolling_throw"]
-    strict = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
-                                 {"release_margin": 100.0}).add_defaults()
-    bad = {c["constraint"]: c["violation"] for c in recheck(strict, z)["violations"]}
-    assert bad["roll.release_force"] == pytest.approx(100.0 - want
-                                                      - PLANNER_DEFAULTS["release_margin"],
-                                                      abs=0.05)
-    off = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
-                              {"release_margin": 0.0}).add_defaults()
-    assert "roll_release" not in [b.name for b in off.blocks]
-    assert "roll.release_force" not in [c["constraint"] for c in recheck(off, z)["worst"]]
 
 
 def test_paper_tasks_have_their_phases_and_knots():
