@@ -187,6 +187,19 @@ class SuiteClient:
         with self.lock:
             return [o for o in self.odom if o[0] >= t_ns]
 
+    def wait_reset_applied(self, reset: dict, timeout: float = 5.0, grace: float = 0.05):
+        """After a /nsk_driver/reset answer: wait until /joint_states carries a sample
+        stamped after the reset (the drive's new state), then ``grace`` s more, so that the
+        executor, which checks a run's start against the latest state it has received, has
+        it too.  False if none arrives within ``timeout`` s."""
+        t_reset = int(reset.get("stamp", 0))
+        # (wait_for holds the lock while it asks: read the list directly)
+        if not self.wait_for(lambda: any(st[0] > t_reset for st in self.joint_states),
+                             timeout):
+            return False
+        time.sleep(grace)
+        return True
+
     # -- a whole task, as a user would run it
     def run_task(self, name, plan_timeout=120.0, settle_timeout=3.0):
         """Reset the drive to task ``name``, plan it, execute it and wait for the result.
@@ -199,6 +212,9 @@ class SuiteClient:
         ok, rec["reset"] = self.call(f"/nsk_driver/reset/{name}")
         if not ok:
             rec["error"] = f"reset failed: {rec['reset'].get('error')}"
+            return rec
+        if not self.wait_reset_applied(rec["reset"]):
+            rec["error"] = "no /joint_states from the drive after its reset"
             return rec
         ok, plan = self.call(f"/planner/plan/{name}", plan_timeout)
         rec["plan"] = plan

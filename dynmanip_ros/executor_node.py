@@ -44,6 +44,7 @@ from .params import EXECUTOR, ParamCache, declare_config_dir, load_node_defaults
 from .spin import spin_node
 
 RELEASE_WINDOW = 0.01  # s, see _judge
+TOUCHDOWN_WINDOW = 0.01  # s, see _judge
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
@@ -387,11 +388,16 @@ class ExecutorNode(Node):
         ok_pos = dist <= self.p["goal_tolerance_position"]
         ok_ang = abs(dang) <= self.p["goal_tolerance_angle"]
         # a slip is a failure, except a grazing one within RELEASE_WINDOW of a planned
-        # release: there the brake's torque lag lets the normal force vanish a moment before
-        # the palm falls away (the goal check below still judges the outcome)
-        releases = self.infos.get(run.plan_stamp, {}).get("releases", [])
+        # release (there the brake's torque lag lets the normal force vanish a moment before
+        # the palm falls away) or within TOUCHDOWN_WINDOW of a planned touchdown (a face
+        # planned to land flat meets the arm one corner first, which may slide before the
+        # face lands; the same window as the replay judgement's, docs/design-notes.md); the
+        # goal check below still judges the outcome
+        info = self.infos.get(run.plan_stamp, {})
+        excused = ([(r, RELEASE_WINDOW) for r in info.get("releases", [])]
+                   + [(t, TOUCHDOWN_WINDOW) for t in info.get("touchdowns", [])])
         slipped = [m for m in run.modes if "slip" in str(m[1])
-                   and not any(abs(float(m[0]) - r) <= RELEASE_WINDOW for r in releases)]
+                   and not any(abs(float(m[0]) - t) <= w for t, w in excused)]
         if ok_pos and ok_ang and settled and not slipped:
             self._finish(run, True, f"object at the goal: {dist * 100:.2f} cm, "
                                     f"{math.degrees(dang):+.2f} deg", dist, dang)

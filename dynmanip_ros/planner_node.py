@@ -294,7 +294,10 @@ class PlannerNode(Node):
                 "releases": [float(a["end"]) for a, b in zip(result.phases or [],
                                                              (result.phases or [])[1:])
                              if isinstance(a, dict) and isinstance(b, dict)
-                             and a.get("mode") != "flight" and b.get("mode") == "flight"]}
+                             and a.get("mode") != "flight" and b.get("mode") == "flight"],
+                # planned touchdowns (the end of a flight: a catch)
+                "touchdowns": [float(a["end"]) for a in (result.phases or [])
+                               if isinstance(a, dict) and a.get("mode") == "flight"]}
         self.trajectory_pub.publish(traj)
         if result.object is not None and len(result.object.t):
             self.path_pub.publish(cv.object_to_path(result.object, stamp, frame))

@@ -38,7 +38,7 @@ def load(client, plan):
 def reset(client, task="carry"):
     ok, msg = client.call(f"/nsk_driver/reset/{task}")
     assert ok, msg
-    time.sleep(0.1)  # the executor needs a fresh /joint_states after the reset
+    assert client.wait_reset_applied(msg)  # the executor needs the drive's new state
     return msg
 
 

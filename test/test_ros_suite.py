@@ -113,6 +113,7 @@ def test_less_friction_than_planned_ends_in_a_detected_failure(suite, library):
     try:
         ok, reset = client.call(f"/nsk_driver/reset/{task}")
         assert ok and reset["mu_true"] == pytest.approx(mu_true)
+        assert client.wait_reset_applied(reset)
         assert client.wait_executor_has(plan["stamp"])
         ok, ex = client.call("/executor/execute")
         assert ok, ex
@@ -196,7 +197,7 @@ def test_bad_requests_get_clear_answers_and_every_node_keeps_serving(suite, libr
     # everyone still serves
     ok, msg = client.call("/nsk_driver/reset/carry")
     assert ok, msg
-    time.sleep(0.1)
+    assert client.wait_reset_applied(msg)
     ok, ex = client.call("/executor/execute")
     assert ok, ex
     result = client.wait_result(ex["run"], 20.0)
