@@ -61,6 +61,10 @@ PLANNER_DEFAULTS = {
     "tip_margin": 0.03,  # m g: the same for the end normal forces of a line contact, which
     #                     no friction margin protects (their sign alone decides a tip)
     "catch_impact": True,  # model the touchdown (impact, pivot, settling) of a catch
+    "tip_on_margin": 0.2,  # a roll's landing: after the far vertex's impact the object's
+    #                        kinetic energy stays below (1 - this) of the energy barrier to
+    #                        tip on over that vertex (the row models the arm's motion at the
+    #                        landing instant alone, hence a wide margin)
     "maxiter": 150,
     "ftol": 1e-10,
 }
@@ -121,6 +125,29 @@ def _cmin(arrays):
     stack = arrays if isinstance(arrays, np.ndarray) else np.stack(arrays)
     k = np.argmin(stack.real, axis=0)
     return np.take_along_axis(stack, k[None], axis=0)[0]
+
+
+def landing_spin(m, I, r_v, r_w, dpsi):
+    """The spin relative to the arm, about the struck vertex w, that a roll's landing leaves
+    (complex-safe): an object turning at dpsi about its pin P (relative to the arm) whose
+    vertex w strikes and sticks (plastic) keeps its angular momentum about w, so
+    omega_plus = dpsi (I + m (c - w).(c - P)) / (I + m |c - w|^2).  r_v = P - c, r_w = w - c
+    (pairs of components in any one frame).  See ManipulationProblem._tip_on_row."""
+    return dpsi * (I + m * (r_w[0] * r_v[0] + r_w[1] * r_v[1])) \
+        / (I + m * (r_w[0] * r_w[0] + r_w[1] * r_w[1]))
+
+
+def tip_on_barrier(m, up, r_w, sense):
+    """The energy (J) an object pivoting on vertex w needs to tip on over it, turning in the
+    sense ``sense`` (+1 counter-clockwise) in a uniform effective gravity -up (complex-safe;
+    up, r_w = w - c as component pairs in one frame): the rise of m up.(c - w) from now to its
+    top m |up| |c - w|, where c - w points along up; 0 if up lies behind c - w in that sense
+    (the object is already past its top).  See ManipulationProblem._tip_on_row."""
+    d0x, d0y = -r_w[0], -r_w[1]
+    barrier = m * (np.sqrt(up[0] * up[0] + up[1] * up[1]) * np.sqrt(d0x * d0x + d0y * d0y)
+                   - (up[0] * d0x + up[1] * d0y))
+    ahead = (sense * (d0x * up[1] - d0y * up[0])).real > 0  # up lies ahead of c - w
+    return np.where(ahead, barrier, 0.0 * barrier)
 
 
 @dataclass(frozen=True)
@@ -645,6 +672,87 @@ class ManipulationProblem:
         return self._add(Block(f"grasp[{key}]", "ineq", (6 + n_obs) * self.p,
                                "m g (cone: f1n, f2n, mu Fn -+ Ft); peak torque", key), fun)
 
+    def landing_can_tip_on(self):
+        """Whether a roll's landing impact can leave the object turning on over the landing
+        edge's far vertex w: I + m (c - w).(c - P) > 0, i.e. I + m w_B.v_B > 0 in body axes
+        (CM at 0), so that omega_plus (:meth:`_tip_on_row`) keeps dpsi's sense."""
+        obj = self.obj
+        return obj.inertia + obj.mass * float(self._far_vertex() @ self.roll["v_B"]) > 0
+
+    def _far_vertex(self):
+        """The landing edge's far vertex (body axes): the vertex that strikes at a roll's
+        landing."""
+        obj = self.obj
+        j, piv = self.roll["land_edge"], self.roll["vertex"]
+        return obj.vertex(j + 1) if j == piv % obj.n_vertices else obj.vertex(j)
+
+    def _tip_on_row(self, w_B):
+        """Complex-safe (theta, dtheta, ddtheta, psi, dpsi) -> scaled tip-on row of a roll's
+        landing (>= 0): after the far vertex w of the landing edge strikes, the object must
+        not have the energy to tip on over w.
+
+        Relative to the arm, the object turns at dpsi about the pin P before the impact.  The
+        impulse acts at w alone, so the angular momentum about w is conserved through it; the
+        arm's own motion (its velocity field is rigid, v_arm(x) = V + dtheta perp(x)) adds the
+        same I dtheta + m (c - w) x v_arm(c) before and after, and cancels.  Before: the
+        object's velocity is v_arm(x) + dpsi perp(x - P); after (w sticks): v_arm(x) +
+        omega_plus perp(x - w).  With (c - w) x perp(c - P) = (c - w).(c - P):
+
+            omega_plus = dpsi (I + m (c - w).(c - P)) / (I + m |c - w|^2)
+
+        (for a rectangle of half sides a (along the edge) and b, Housner's
+        1 - 3/2 a^2 / (a^2 + b^2)).  Afterwards it pivots on w.  Turning in dpsi's sense lifts
+        P and tips it on over w; turning back (omega_plus against dpsi: when
+        I + m (c - w).(c - P) < 0) presses P onto the surface, a rocking the line contact
+        takes, and costs nothing here.  Where the geometry makes that so at every dpsi
+        (:meth:`landing_can_tip_on` false: a rectangle landing on its long face) there is no
+        row.
+
+        To tip on, the CM must pass over w in the effective gravity of the arm frame at the
+        landing instant, g_eff = g - a_w (link axes; a_w = ddtheta perp(w) - dtheta^2 w is the
+        arm's acceleration at w, g_L = (-g sin theta, -g cos theta)).  With up = -g_eff and
+        d0 = c - w, the potential m up.(c - w) rises from m up.d0 to its top m |up| r_w,
+        r_w = |c - w|, where c - w points along up.  The barrier is
+        E_tip = m (|up| r_w - up.d0); for up along the inward normal, |up| = g_n, this is
+        m g_n (r_w - h), h the height of c above the edge.  The tangential part of up counts:
+        it moves the top towards or away from the CM by up_t times the CM's offset along
+        the edge from w (for the demo's block that is 2.5 cm against r_w - h = 0.75 cm).  If
+        up lies behind d0 in the tipping sense, the standing object is already past its
+        top and E_tip = 0.  (If up leaned beyond the next edge's flush direction the top
+        would be there instead; no gravity that holds the landing edge flush does that.)
+        The row is
+
+            ((1 - tip_on_margin) E_tip - 0.5 (I + m r_w^2) omega_plus^2) / (m g r_w) >= 0
+
+        with the kinetic energy counted only for omega_plus in dpsi's sense.  It takes the
+        arm's motion at the landing instant as a uniform field: the arm keeps moving while
+        the object pivots, so the margin is wide.
+        """
+        obj, surf = self.obj, self.surface
+        m, I = obj.mass, obj.inertia
+        v_B = self.roll["v_B"]
+        P = self.roll["P"]
+        beta = surf.angle
+        sense = float(np.sign(self.roll["psi_goal"] - self.roll["psi0"]))
+        r_flat = float(np.hypot(*w_B))  # |c - w|, the same at every psi
+        scale = m * GRAVITY * r_flat
+        keep = 1.0 - self.opts["tip_on_margin"]
+        def row(th, dth, ddth, psi, dpsi):
+            c, s_ = np.cos(beta + psi), np.sin(beta + psi)
+            rv = (c * v_B[0] - s_ * v_B[1], s_ * v_B[0] + c * v_B[1])  # CM -> pin
+            rw = (c * w_B[0] - s_ * w_B[1], s_ * w_B[0] + c * w_B[1])  # CM -> w
+            rw2 = rw[0] * rw[0] + rw[1] * rw[1]
+            w_plus = landing_spin(m, I, rv, rw, dpsi)
+            ke = 0.5 * (I + m * rw2) * w_plus ** 2
+            ke = np.where((sense * w_plus).real > 0, ke, 0.0 * ke)
+            # w in link axes, the arm's acceleration there, up = a_w - g_L
+            wx, wy = P[0] - rv[0] + rw[0], P[1] - rv[1] + rw[1]
+            up = (-ddth * wy - dth ** 2 * wx + GRAVITY * np.sin(th),
+                  ddth * wx - dth ** 2 * wy + GRAVITY * np.cos(th))
+            barrier = tip_on_barrier(m, up, rw, sense)
+            return (keep * barrier - ke) / scale
+        return row
+
     def add_roll(self):
         sample = self._roll_sample()
         psi_goal = self.roll["psi_goal"]
@@ -676,17 +784,18 @@ class ManipulationProblem:
         # The landing edge's far vertex w strikes the arm (relative to which the object turns
         # at dpsi about the pin P).  A plastic impact at w that sticks needs its impulse
         # J = -K^-1 v_w inside the friction cone, K = I2/m + perp(r_w) perp(r_w)^T / I: else
-        # the landing slides (the paper leaves this impact out of its model).
+        # the landing slides (the paper leaves this impact out of its model).  After it, the
+        # object must not tip on over w (see :meth:`_tip_on_row`).
         obj, surf = self.obj, self.surface
-        j, piv = self.roll["land_edge"], self.roll["vertex"]
-        w_B = obj.vertex(j + 1) if j == piv % obj.n_vertices else obj.vertex(j)
+        w_B = self._far_vertex()
         v_B = self.roll["v_B"]
         beta = surf.angle
         m, I = obj.mass, obj.inertia
         t_s, n_s = surf.tangent, surf.normal
         e = self.opts["cone_margin"]
+        tip_on = self._tip_on_row(w_B) if self.landing_can_tip_on() else None
 
-        def landing(psi, dpsi, mu):
+        def landing(th, dth, ddth, psi, dpsi, mu):
             mu = mu * (1.0 - self.opts["friction_reserve"])
             c, s_ = np.cos(beta + psi), np.sin(beta + psi)
             rvx, rvy = c * v_B[0] - s_ * v_B[1], s_ * v_B[0] + c * v_B[1]  # CM -> pin
@@ -701,22 +810,32 @@ class ManipulationProblem:
             Jy = -(-k12 * vwx + k11 * vwy) / det
             Jn = Jx * n_s[0] + Jy * n_s[1]
             Jt = Jx * t_s[0] + Jy * t_s[1]
-            return np.stack([(mu * Jn - Jt) / m - e, (mu * Jn + Jt) / m - e])
+            rows = [(mu * Jn - Jt) / m - e, (mu * Jn + Jt) / m - e]
+            if tip_on is not None:
+                rows.append(tip_on(th, dth, ddth, psi, dpsi))
+            return np.stack(rows)
 
         def fun_land(it):
             ph = it["phase"]["roll"]
-            vals, parts = complex_step(landing, [np.array([ph["psi"][-1]]),
+            u = ph["u"]
+            vals, parts = complex_step(landing, [np.array([u[0, -1]]), np.array([u[1, -1]]),
+                                                 np.array([u[2, -1]]),
+                                                 np.array([ph["psi"][-1]]),
                                                  np.array([ph["dpsi"][-1]]),
                                                  np.array([float(it["mu"])])],
                                        values_only=it["values_only"])
             if parts is None:
                 return vals[:, 0], None
-            jac = parts[:, 0, 0:1] * ph["dpsi_dz"][-1][None] \
-                + parts[:, 0, 1:2] * ph["ddpsi_dz"][-1][None]
+            # the arm state at the roll's end (through the B-spline), psi and dpsi there
+            # (through the RK4 sensitivities), mu
+            jac = parts[:, 0, 0:3] @ ph["du"][:, -1] \
+                + parts[:, 0, 3:4] * ph["dpsi_dz"][-1][None] \
+                + parts[:, 0, 4:5] * ph["ddpsi_dz"][-1][None]
             if self.mu_free:
-                jac[:, self.i_mu] += parts[:, 0, 2]
+                jac[:, self.i_mu] += parts[:, 0, 5]
             return vals[:, 0], jac
-        land = self._add(Block("roll_landing", "ineq", 2, "m/s (impulse / m)", "roll"),
+        land = self._add(Block("roll_landing", "ineq", 2 if tip_on is None else 3,
+                               "m/s (impulse / m); m g |c - w| (tip-on energy)", "roll"),
                          fun_land)
 
         def fun_done(it):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .bspline import UniformCubicBSpline
-from .contact import grasp_margins, point_margins
+from .contact import grasp_margins, point_margins, roll_bounds
 from .flight import bang_bang, bang_bang_profile, flight_state, release_state
 from .kinematics import point_acceleration, point_position
 from .model import GRAVITY, cross2, perp, rot
@@ -28,6 +28,7 @@ TOLERANCES = {
     "velocity": 1e-2,  # m/s, rad/s: goal velocities and end at rest
     "time": 2e-3,  # s: catch timing
     "clearance": 2e-3,  # m
+    "tip_on": 2e-3,  # m g |c - w|: a roll's landing leaves the object short of tipping on
 }
 
 
@@ -49,6 +50,34 @@ def obstacle_penetration(obstacles, vertices_W) -> float:
         if np.any(over):
             worst = max(worst, float(np.max(-height[over])))
     return worst
+
+
+def _tip_on_excess(obj, r, geom, w_B, r_v, r_w, J, psi, dpsi, th, dth, ddth) -> float:
+    """How far (in m g |c - w|) the object's kinetic energy after a roll's landing impact
+    exceeds the energy it needs to tip on over the struck vertex w (<= 0: it stays).
+
+    From the sticking impulse J at w (already solved): the spin relative to the arm after it
+    is dpsi + (r_w x J) / I.  The potential of the effective gravity of the arm frame at the
+    landing instant (gravity less the arm's acceleration at w) is swept over the turn about
+    w in the roll's sense, up to the next edge lying flush; its largest rise is the barrier.
+    A spin against the roll's sense rocks the object back onto the landing edge: no tip.
+    """
+    m, I = obj.mass, obj.inertia
+    w_rel = dpsi + float(cross2(r_w, J)) / I
+    sense = np.sign(r["psi_goal"] - r["psi0"])
+    d0 = -r_w  # w -> CM
+    rw = float(np.hypot(*d0))
+    w_L = geom.P - r_v + r_w
+    a_W = point_acceleration(np.array([th]), np.array([dth]), np.array([ddth]), w_L)[0]
+    g_eff_L = rot(-th) @ (np.array([0.0, -GRAVITY]) - a_W)
+    # the turn about w until the next edge at w lies flush: the exterior angle at w
+    k = [i for i in range(obj.n_vertices) if np.allclose(obj.vertex(i), w_B)][0]
+    lo, hi = roll_bounds(obj, k)
+    turns = np.linspace(0.0, hi - lo, 20001)
+    heights = -(rot(sense * turns) @ d0) @ g_eff_L  # potential per unit mass
+    barrier = m * float(np.max(heights) - heights[0])
+    ke = 0.5 * (I + m * rw ** 2) * w_rel ** 2 if sense * w_rel > 0 else 0.0
+    return (ke - barrier) / (m * GRAVITY * rw)
 
 
 def recheck(problem, z, density: int = 4) -> dict:
@@ -121,6 +150,9 @@ def recheck(problem, z, density: int = 4) -> dict:
                 J = -np.linalg.solve(K, v_w)
                 Jn, Jt = J @ surf.normal, J @ surf.tangent
                 add("roll_landing.impact_cone", (abs(Jt) - mu * Jn) / obj.mass, "velocity")
+                add("roll_landing.tip_on", _tip_on_excess(obj, r, geom, w_B, r_v, r_w, J,
+                                                          psi[-1], dpsi[-1], th[-1], dth[-1],
+                                                          ddth[-1]), "tip_on")
             # torque: the load of a rolling object
             cm_L = geom.cm_L(psi)
             F_W = np.einsum("nij,nj->ni", rot(th), dyn["F_L"])

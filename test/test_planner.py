@@ -196,6 +196,82 @@ def test_first_roll_guess_has_a_breakpoint_sample(task, block):
     assert not jacobian_errors(fd.J, fd).any()
 
 
+def live_tip_on_point(problem):
+    """A design point at which the roll-landing block's tip-on row has its kinetic term:
+    the arm, tilted past the object's balance angle, lets it roll over its pivot under
+    gravity, and the roll ends near flush turning in its own sense, so the impact's kinetic
+    energy counts.  (Tilted that far, the standing object has no barrier left; the first
+    guesses of the roll and the snatch test the barrier's terms.)  Searched on a small grid
+    (values only)."""
+    K, x = problem.K, np.linspace(0.0, 1.0, problem.K)
+    r = problem.roll
+    sense = np.sign(r["psi_goal"] - r["psi0"])
+    obj = problem.obj
+    j, piv = r["land_edge"], r["vertex"]
+    w_B = obj.vertex(j + 1) if j == piv % obj.n_vertices else obj.vertex(j)
+    row = problem._tip_on_row(w_B)
+    for T in np.linspace(0.05, 1.0, 96):
+        z = np.zeros(problem.n)
+        z[:K] = -1.3 + 0.5 * x ** 2  # dtheta, ddtheta nonzero at the roll's end
+        z[problem.i_dur["g1"]], z[problem.i_dur["roll"]], z[problem.i_dur["g2"]] = 0.1, T, 0.2
+        if problem.mu_free:
+            z[problem.i_mu] = 1.0
+        it = problem.iterate(z, jac=False)
+        ph = it["phase"]["roll"]
+        psi, dpsi = ph["psi"][-1], ph["dpsi"][-1]
+        u = ph["u"][:, -1]
+        if sense * dpsi > 0 and abs(psi - r["psi_goal"]) < 0.1:
+            if abs(row(u[0], u[1], u[2], psi, dpsi) - row(u[0], u[1], u[2], psi, 0.0)) > 0.01:
+                return z
+    raise AssertionError("no live tip-on point on the grid")
+
+
+@pytest.mark.parametrize("task", ["demo_roll", "roll"])
+def test_jacobian_of_live_tip_on_row(task):
+    # the shipped first guesses end their rolls turning the wrong way or far from flush,
+    # where the tip-on row is 0 or has no kinetic term; check it where both count
+    problem = build(task)
+    z = live_tip_on_point(problem)
+    fd = finite_differences(problem, z)["roll_landing"]
+    assert np.count_nonzero(fd.J[2]) > 0
+    bad = jacobian_errors(fd.J, fd)
+    assert not bad.any(), _describe(bad, fd.J, fd)
+
+
+@pytest.mark.parametrize("task", ["demo_roll", "roll"])
+def test_recheck_tip_on_agrees_with_the_planner_row(task):
+    # two derivations of one condition: the planner's closed forms (angular momentum about
+    # w, the barrier's top along up) against the re-check's (the sticking impulse J at w,
+    # the potential swept over the turn onto the next edge), at random landing states
+    from dynmanip_core.model import perp, rot
+    from dynmanip_core.recheck import _tip_on_excess
+    from dynmanip_core.roll import RollGeometry
+    t = LIB.tasks[task]
+    problem = ManipulationProblem(LIB.arm, LIB.objects[t.object], t,
+                                  {"tip_on_margin": 0.0}).add_defaults()
+    obj, r = problem.obj, problem.roll
+    w_B = problem._far_vertex()
+    row = problem._tip_on_row(w_B)
+    geom = RollGeometry.make(obj, problem.surface, r["vertex"], r["s"])
+    rng = np.random.default_rng(7)
+    live = 0
+    for _ in range(200):
+        th, dth, ddth = rng.normal(size=3) * [0.3, 1.5, 4.0]
+        psi = r["psi_goal"] + 0.01 * rng.normal()
+        dpsi = rng.normal() * 8.0
+        R = rot(geom.beta + psi)
+        r_v, r_w = R @ r["v_B"], R @ w_B
+        v_w = dpsi * perp(-r_v) + dpsi * perp(r_w)
+        K = np.eye(2) / obj.mass + np.outer(perp(r_w), perp(r_w)) / obj.inertia
+        J = -np.linalg.solve(K, v_w)
+        got = _tip_on_excess(obj, r, geom, w_B, r_v, r_w, J, psi, dpsi, th, dth, ddth)
+        want = -float(row(th, dth, ddth, psi, dpsi))
+        # the sweep's grid (20001 points over the turn) finds the top to ~1e-8 m g r_w
+        assert got == pytest.approx(want, abs=1e-6)
+        live += want != 0.0
+    assert live > 100
+
+
 TEST_OF_TEST = [("carry", "grasp[g1]"), ("throw", "catch"), ("throw", "objective"),
                 ("roll", "roll"), ("roll", "objective"), ("rolling_throw", "release_goal"),
                 ("rolling_throw", "catch"), ("snatch", "roll")]
@@ -280,7 +356,10 @@ def expected_sizes(task, K, p):
             "grasp[g1]": (6 + n_obs) * p, "grasp[g2]": (6 + n_obs) * p,  # knots (hull)
             # the roll's psi bounds are left out at its first and last sample
             "roll": (6 + n_obs) * p_roll - 4, "roll_completed": 1,
-            "roll_landing": 2,  # the landing edge's impulse inside the friction cone
+            # the landing edge's impulse inside the friction cone (2), and no tipping on
+            # over the far vertex after its impact (1, where the impact can leave the
+            # object turning that way: not a rectangle landing on its long face)
+            "roll_landing": 2 + (task.phases in ("rg", "grg") and build(task).landing_can_tip_on()),
             "release_goal": 3,  # x, y, phi of the catch pose
             "end_at_rest": 2, "end_angle": 2, "catch": p - 2}
 

@@ -17,6 +17,7 @@ from dynmanip_core.model import (GRAVITY, Arm, Contact, Library, Motor, Obstacle
                                  Surface, Task, World, rot)
 from dynmanip_core.motor import object_torque
 from dynmanip_core.plan import ArmTrajectory, Plan
+from dynmanip_core.problem import landing_spin, tip_on_barrier
 from dynmanip_core.roll import RollGeometry, roll_dynamics
 from dynmanip_core.simulator import (MODES, SIM_DEFAULTS, Event, FreeState, ObjectSimulator,
                                      SimResult, replay_plan, simulate)
@@ -448,6 +449,75 @@ def test_rocking_block_loses_housner_fraction_of_its_rate_at_each_landing():
     assert st["vertex"] == 1
     # just after the impact the rate is w' (a 1e-4 s step of gravity changes it by < 1e-3)
     assert abs(st["dpsi"]) == pytest.approx(ratio * w_before, rel=2e-3)
+
+
+@pytest.mark.parametrize("arm", [(0.0, 0.0, 0.0), (0.3, 2.0, -5.0), (-0.2, -1.5, 8.0)])
+def test_roll_landing_spin_matches_the_planners_formula_on_a_moving_arm(arm):
+    """The planner's tip-on row (problem.landing_spin): an object turning at dpsi about its
+    pin whose landing edge's far vertex w strikes and sticks keeps turning about w, relative
+    to the arm, at dpsi (I + m (c - w).(c - P)) / (I + m |c - w|^2), whatever the arm's
+    motion.  The simulator resolves the impact by its own code: an irregular quadrilateral,
+    released 1e-7 s before its edge lands, on a still, turning or accelerating arm."""
+    obj = RigidObject("kite", [[-0.03, -0.02], [0.035, -0.02], [0.015, 0.035], [-0.03, 0.02]],
+                      0.2, 0.022)
+    k, dpsi0 = 1, -6.0
+    lo, _ = C.roll_bounds(obj, k)
+    th0, dth0, ddth = arm
+    sim = ObjectSimulator(ARM, obj, 5.0, Contact("top", 0.6, vertex=k, psi=lo - 1e-7 * dpsi0),
+                          th0, dth0, dpsi0=dpsi0)
+    (ev,) = sim.step(2e-7, th0, dth0, ddth)
+    assert "edge 1 landed" in ev.why and "the other end lifts" in ev.why
+    st = sim.state()
+    assert st["mode"] == "roll" and st["vertex"] == k + 1
+    R = rot(ARM.surface("top").angle + lo)
+    r_v, r_w = R @ obj.vertex(k), R @ obj.vertex(k + 1)
+    # 2e-7 s of roll dynamics (|ddpsi| < 300 rad/s^2) before and after move dpsi by < 1e-4
+    assert st["dpsi"] == pytest.approx(landing_spin(obj.mass, obj.inertia, r_v, r_w, dpsi0),
+                                       abs=1e-4)
+
+
+def test_roll_landing_on_a_long_face_rocks_back():
+    """A rectangle landing on its long face: I + m (c - w).(c - P) < 0, so the spin left
+    after the far corner's impact would turn it back onto that face (landing_spin changes
+    sign): the simulator ends the roll flush, with no tip-on."""
+    obj = box(0.038, 0.025)  # edge 0 (the bottom) is the long face
+    k, dpsi0 = 0, -6.0
+    lo, _ = C.roll_bounds(obj, k)
+    R = rot(ARM.surface("top").angle + lo)
+    assert landing_spin(obj.mass, obj.inertia, R @ obj.vertex(k), R @ obj.vertex(k + 1),
+                        dpsi0) > 0
+    sim = ObjectSimulator(ARM, obj, 5.0, Contact("top", 0.6, vertex=k, psi=lo - 1e-7 * dpsi0),
+                          0.0, 0.0, dpsi0=dpsi0)
+    sim.step(2e-7, 0.0, 0.0, 0.0)
+    assert sim.state()["mode"] == "grasp" and sim.state()["edge"] == 0
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.15, -0.15])
+@pytest.mark.parametrize("fraction", [0.95, 1.05])
+def test_tip_on_barrier_decides_whether_a_landed_block_tips_on(tilt, fraction):
+    """The demo block tips from its long face onto its short face (edge 1) on a still arm
+    tilted by `tilt`, landing so that the far corner's impact leaves it `fraction` of the
+    energy problem.tip_on_barrier says it needs to tip on over that corner: below it the
+    block rocks back onto edge 1, above it it tips on onto edge 2.  With the arm tilted the
+    barrier is not m g_n (r_w - h) (the normal component alone: 1.57 and 0.56 times that at
+    +-0.15 rad); the simulator agrees with the barrier of the whole effective gravity."""
+    obj = box(0.038, 0.025)
+    k = 1
+    lo, _ = C.roll_bounds(obj, k)
+    R = rot(ARM.surface("top").angle + lo)
+    r_v, r_w = R @ obj.vertex(k), R @ obj.vertex(k + 1)
+    m, I = obj.mass, obj.inertia
+    up = (GRAVITY * math.sin(tilt), GRAVITY * math.cos(tilt))  # link axes, still arm
+    E = float(tip_on_barrier(m, up, r_w, -1.0))
+    w_plus = -math.sqrt(2 * fraction * E / (I + m * r_w @ r_w))
+    dpsi0 = w_plus / landing_spin(m, I, r_v, r_w, 1.0)
+    sim = ObjectSimulator(ARM, obj, 5.0, Contact("top", 0.6, vertex=k, psi=lo - 1e-7 * dpsi0),
+                          tilt, 0.0, dpsi0=dpsi0)
+    while sim.t < 0.8 - 1e-9:
+        sim.step(1e-3, tilt, 0.0, 0.0)
+    tipped = any("edge 2 landed" in e.why for e in sim.events)
+    assert tipped == (fraction > 1)
+    assert sim.state()["mode"] == "grasp" and sim.state()["edge"] == (2 if tipped else 1)
 
 
 # --------------------------------------------------------------------------- one algorithm
