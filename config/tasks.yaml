@@ -193,12 +193,13 @@ tasks:
   # arm to 0 rad), the block tips clockwise over its front corner (vertex 1, s = 0.926 m)
   # onto its short face (edge 1, from s = 0.926 m).  assumption: samples 30 (not 20): at 20
   # the solver's roll integration ends 2.3 mrad off the re-check's 4x finer one, over its
-  # 2 mrad tolerance.  Known gap (README): edge 1 lands at 12.8 rad/s, and vertex 2's
-  # plastic impact leaves ~7.0 rad/s about vertex 2, near the ~7.3 rad/s that tips the
-  # standing block over it (the roll-landing rows check only that the impulse sticks); and
-  # the 0.75 s roll lingers near the tipping point (CM over vertex 1), where a replay's small
-  # onset delay grows about e^(14 t).  Replayed, it tips on onto edge 2.  Shorter rolls
-  # (limits.durations.roll up to 0.3 s or 0.5 s) need mu 3 or find no plan.
+  # 2 mrad tolerance.  The roll-landing rows keep vertex 2's plastic impact from leaving the
+  # block enough energy to tip on over vertex 2 (tip_on_margin 0.2): as planned, edge 1 lands
+  # at 8.7 rad/s, with the arm's far end accelerating downwards, and the block rocks and
+  # settles on it.  Known gap (README): the 0.78 s roll lingers near the tipping point (CM
+  # over vertex 1), where a replay's small onset delay grows about e^(14 t); replayed, it
+  # starts 4 ms late, lands 92 ms early at 12.1 rad/s and tips on onto edge 2.  Shorter rolls
+  # (limits.durations.roll up to 0.45 s) find no plan.
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block

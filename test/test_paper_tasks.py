@@ -94,8 +94,8 @@ def test_rolling_throw_mu_near_the_geometric_bound(library):
 DEMO_TIME = pytest.mark.timeout(1200)
 DEMO_REPLAY = pytest.mark.xfail(
     strict=True, reason="known: the demo's roll (demo_roll, long face onto short face, "
-    "mu 1.59) lands its short face at 12.8 rad/s and lingers near its tipping point; "
-    "replayed, the block tips on over the far corner onto the next face (README)")
+    "mu 1.59) lingers near its tipping point; replayed, it starts 4 ms late, lands 0.17 s "
+    "early, too fast, and the block tips on over the far corner onto the next face (README)")
 
 
 @pytest.mark.parametrize("name", ["snatch", "throw", "roll", "rolling_throw",
