@@ -737,6 +737,7 @@ class ManipulationProblem:
         r_flat = float(np.hypot(*w_B))  # |c - w|, the same at every psi
         scale = m * GRAVITY * r_flat
         keep = 1.0 - self.opts["tip_on_margin"]
+
         def row(th, dth, ddth, psi, dpsi):
             c, s_ = np.cos(beta + psi), np.sin(beta + psi)
             rv = (c * v_B[0] - s_ * v_B[1], s_ * v_B[0] + c * v_B[1])  # CM -> pin
