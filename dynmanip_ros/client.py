@@ -216,7 +216,11 @@ class SuiteClient:
         if not self.wait_reset_applied(rec["reset"]):
             rec["error"] = "no /joint_states from the drive after its reset"
             return rec
-        ok, plan = self.call(f"/planner/plan/{name}", plan_timeout)
+        try:
+            ok, plan = self.call(f"/planner/plan/{name}", plan_timeout)
+        except TimeoutError as exc:  # the planner carries on; this run gives up on it
+            rec["error"] = f"planning failed: {exc}"
+            return rec
         rec["plan"] = plan
         if not ok:
             rec["error"] = f"planning failed: {plan.get('reason') or plan.get('error')}"

@@ -102,6 +102,21 @@ def test_paper_task_reaches_its_goal(suite, library, task):
     assert result["tracking_error"]["peak"] < 0.01
 
 
+def test_a_plan_that_takes_too_long_is_a_failed_run_not_a_crash(suite):
+    """run_task (the demo's loop) gives up on a plan that outlasts its patience with a
+    reason; the planner finishes it in the background and serves the next request."""
+    _, client = suite
+    rec = client.run_task("throw", plan_timeout=0.0)
+    assert rec["error"].startswith("planning failed: /planner/plan/throw: no answer in")
+    deadline = time.monotonic() + 120.0
+    while True:  # "busy" while it finishes the abandoned request, then it answers
+        ok, answer = client.call("/planner/plan/throw", 120.0)
+        if ok or "busy" not in json.dumps(answer) or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert ok, answer
+
+
 @pytest.mark.slow
 def test_less_friction_than_planned_ends_in_a_detected_failure(suite, library):
     s, client = suite
