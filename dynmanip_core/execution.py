@@ -294,9 +294,7 @@ class CommandSchedule:
                 times.append(t)
                 k += 1
             steps = t0 + traj.steps
-            kk = np.searchsorted(traj.t, traj.steps)
-            sides = np.concatenate([steps, t0 + traj.t[np.minimum(kk + 1, len(traj.t) - 1)]])
-            times.extend(float(b) for b in sides
+            times.extend(float(b) for b in t0 + traj.step_sides
                          if lo <= b <= hi and (last or b < t1 - 1e-12))
             times = sorted(set(times))
             out.extend(self._setpoint(t0, traj, t, lag, steps) for t in times)

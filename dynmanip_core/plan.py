@@ -53,6 +53,12 @@ class ArmTrajectory:
         k = np.nonzero(np.diff(self.t) < STEP_GAP)[0]
         return self.t[k]
 
+    @property
+    def step_sides(self) -> np.ndarray:
+        """Both sample times of every step (see :attr:`steps`), in order."""
+        k = np.nonzero(np.diff(self.t) < STEP_GAP)[0]
+        return np.union1d(self.t[k], self.t[k + 1])
+
     def sample(self, t):
         """(theta, dtheta, ddtheta, effort) at time(s) t, held at the ends.
 
@@ -86,6 +92,18 @@ class ArmTrajectory:
     @classmethod
     def from_dict(cls, d: dict) -> "ArmTrajectory":
         return cls(**{k: d[k] for k in ARM_FIELDS}, phase=list(d["phase"]))
+
+
+def grid_with_steps(grid, sides) -> np.ndarray:
+    """The times ``grid`` with the step ``sides`` (both samples of each step) merged in.  A
+    grid point closer to a side than :data:`STEP_GAP` is dropped, the step's own pair
+    standing in for it: it would read as a step of its own (and may round onto the side in
+    a message's nanoseconds)."""
+    grid, sides = np.asarray(grid, dtype=float), np.asarray(sides, dtype=float)
+    if not len(sides):
+        return grid
+    near = np.min(np.abs(grid[:, None] - sides[None, :]), axis=1) < STEP_GAP
+    return np.union1d(grid[~near], sides)
 
 
 @dataclass

@@ -22,7 +22,7 @@ from .flight import bang_bang, bang_bang_profile, flight_state, release_state
 from .kinematics import point_acceleration, point_position, point_velocity
 from .model import GRAVITY, Carry, Contact, Library, Task, rot
 from .motor import inverse_dynamics, object_torque
-from .plan import STEP_GAP, ArmTrajectory, ObjectTrajectory, Plan
+from .plan import ArmTrajectory, ObjectTrajectory, Plan, grid_with_steps
 from .problem import ManipulationProblem, settle_angle
 from .recheck import recheck
 from .roll import RollGeometry, integrate_roll, roll_dynamics
@@ -489,10 +489,7 @@ def build_plan(problem: ManipulationProblem, z, solver: dict, check: dict) -> Pl
                   else th_r + dth_r * abs(dth_r) / (2 * A))
         t_bb, t_switch, _ = bang_bang(th_r, dth_r, target, A)
         steps = [b for b in (0.0, t_switch, t_bb) if 0.0 <= b < tf - BREAK_DT]
-        sides = np.array([b + BREAK_DT for b in steps] + [b for b in steps if b > 0])
-        if len(sides):  # a grid point this close to a step would read as a step of its own
-            ts = ts[np.min(np.abs(ts[:, None] - sides[None, :]), axis=1) >= STEP_GAP]
-        ts = np.union1d(ts, sides)
+        ts = grid_with_steps(ts, [b + BREAK_DT for b in steps] + [b for b in steps if b > 0])
         th, dth, ddth = bang_bang_profile(th_r, dth_r, target, A, ts)
         tau = inverse_dynamics(arm, dth, ddth, 0.0)
         t_all.append(T + ts), th_all.append(th), dth_all.append(dth), ddth_all.append(ddth)

@@ -32,7 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from dynmanip_core.execution import Setpoint
 from dynmanip_core.model import rot
-from dynmanip_core.plan import STEP_GAP, ArmTrajectory, plain
+from dynmanip_core.plan import ArmTrajectory, grid_with_steps, plain
 
 LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
@@ -100,13 +100,7 @@ def arm_to_joint_trajectory(arm: ArmTrajectory, joint: str, rate: float, stamp: 
     t = np.arange(n + 1) / rate
     if T - t[-1] > 1e-9:
         t = np.append(t, T)
-    k = np.searchsorted(arm.t, arm.steps)
-    sides = np.concatenate([arm.t[k], arm.t[k + 1]]) - arm.t[0]
-    if len(sides):
-        # a grid point closer to a step than STEP_GAP would read as a step of its own (and
-        # may round onto it in nanoseconds): the step's own pair stands in for it
-        near = np.min(np.abs(t[:, None] - sides[None, :]), axis=1) < STEP_GAP
-        t = np.union1d(t[~near], sides)
+    t = grid_with_steps(t, arm.step_sides - arm.t[0])
     th, dth, ddth, eff = arm.sample(arm.t[0] + t)
     msg = JointTrajectory()
     msg.header.stamp = stamp
