@@ -204,6 +204,18 @@ class _Phase(dict):
             return default
 
 
+def sticking_impulse(rx, ry, vx, vy, m, I):
+    """Impulse (Jx, Jy) of a plastic impact that stops the struck point at once: the point
+    at r = (rx, ry) from the centre of mass of a free body (mass m, inertia I) moving at
+    v = (vx, vy) gets J = -K^-1 v, K = I2 / m + perp(r) perp(r)^T / I.  Complex-safe
+    (arrays of samples, complex-step perturbations)."""
+    k11 = 1 / m + ry * ry / I
+    k12 = -rx * ry / I
+    k22 = 1 / m + rx * rx / I
+    det = k11 * k22 - k12 * k12
+    return -(k22 * vx - k12 * vy) / det, -(-k12 * vx + k11 * vy) / det
+
+
 class ManipulationProblem:
     """The NLP for one task.  Build with :meth:`from_task`, then ``add_*`` blocks (the
     default set is added by :meth:`add_defaults`), then evaluate/solve."""
@@ -803,12 +815,7 @@ class ManipulationProblem:
             rwx, rwy = c * w_B[0] - s_ * w_B[1], s_ * w_B[0] + c * w_B[1]  # CM -> w
             vx, vy = dpsi * rvy, -dpsi * rvx  # CM velocity relative to the arm: w x (c - P)
             vwx, vwy = vx - dpsi * rwy, vy + dpsi * rwx
-            k11 = 1 / m + rwy * rwy / I
-            k12 = -rwx * rwy / I
-            k22 = 1 / m + rwx * rwx / I
-            det = k11 * k22 - k12 * k12
-            Jx = -(k22 * vwx - k12 * vwy) / det
-            Jy = -(-k12 * vwx + k11 * vwy) / det
+            Jx, Jy = sticking_impulse(rwx, rwy, vwx, vwy, m, I)
             Jn = Jx * n_s[0] + Jy * n_s[1]
             Jt = Jx * t_s[0] + Jy * t_s[1]
             rows = [(mu * Jn - Jt) / m - e, (mu * Jn + Jt) / m - e]
@@ -957,12 +964,7 @@ class ManipulationProblem:
                     ry = sf_ * vB[0] + cf * vB[1]
                     vcx = state["dx"] - w * ry
                     vcy = state["dy"] + w * rx
-                    k11 = 1 / m + ry * ry / I
-                    k12 = -rx * ry / I
-                    k22 = 1 / m + rx * rx / I
-                    det = k11 * k22 - k12 * k12
-                    Jx = -(k22 * vcx - k12 * vcy) / det
-                    Jy = -(-k12 * vcx + k11 * vcy) / det
+                    Jx, Jy = sticking_impulse(rx, ry, vcx, vcy, m, I)
                     Jn = Jx * nW[0] + Jy * nW[1]
                     Jt = Jx * tW[0] + Jy * tW[1]
                     out.append((mu * Jn - Jt) / m - e)  # m/s
