@@ -16,6 +16,7 @@ planner:
     diagnostics_period: 1.0  # s
     trajectory_rate: 500.0  # Hz: the executor's setpoint rate (executor.rate)
     plan_dir: ""  # save every successful plan as <plan_dir>/<task>.json; empty = don't
+    plan_process: true  # plan in a worker process: the other nodes' loops keep the GIL
 
 executor:
   ros__parameters:

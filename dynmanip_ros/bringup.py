@@ -6,7 +6,8 @@ on SingleThreadedExecutors in background threads: the executor and the driver sh
 (:data:`SPIN_GROUPS`), the planner has its own, and nodes made with :meth:`create_node` (test
 clients, the demo) a third.  One MultiThreadedExecutor for all was measured first: its Python
 wait loop delayed 500 Hz setpoint messages by hundreds of milliseconds on a loaded 2-core
-machine.  The planner stays responsive because it plans in a worker thread (planner_node).
+machine.  The planner stays responsive, and leaves the interpreter lock to the others,
+because it plans in a worker process (planner_node, ``plan_process``).
 
 ``stop()`` shuts the executors down, joins their threads, destroys the nodes and shuts the
 context down, in that order, so nothing is left running and rclpy prints no error at exit.

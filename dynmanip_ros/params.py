@@ -99,6 +99,9 @@ PLANNER = COMMON + [
               "executor's setpoint rate), Hz", (10.0, 5000.0)),
     ParamSpec("plan_dir", str, "folder where every successful plan is saved as "
               "<task>.json (a plan file); empty = do not save"),
+    ParamSpec("plan_process", bool, "plan in a worker process (true), so that planning does "
+              "not hold the interpreter lock of the nodes sharing this process; false = in "
+              "a thread of this process", read_only=True),
 ]
 
 EXECUTOR = COMMON + [

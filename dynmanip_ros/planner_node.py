@@ -8,10 +8,13 @@ parameters ``tasks.<task>.<field>`` (``initial_theta``, ``initial_dtheta``, ``mu
 planner's own ``apply_overrides`` before it is accepted; a value equal to the config's
 leaves the task as configured.
 
-Planning runs in a worker thread: the service callback is a coroutine that awaits it, so the
-node's executor (single- or multi-threaded) keeps answering parameters and publishing
-diagnostics while it plans; a second request during a plan is answered at once with
-``success: false`` and a "busy" message.  A
+Planning runs in a worker process (parameter ``plan_process``, default true;
+:class:`dynmanip_core.plan_worker.PlanWorker`), driven from a worker thread: the service
+callback is a coroutine that awaits it, so the node's executor (single- or multi-threaded)
+keeps answering parameters and publishing diagnostics while it plans, and nodes sharing this
+process (the one-process bring-up's driver and executor) keep the interpreter lock.  With
+``plan_process: false`` the plan runs in the thread itself.  A second request during a plan
+is answered at once with ``success: false`` and a "busy" message.  A
 successful plan is published, all stamped with the same ``header.stamp``, on the latched
 /planner/trajectory (arm motion at ``trajectory_rate`` with feed-forward effort),
 /planner/object_path, /planner/plan_info (one line of JSON: task, mu, goal pose, phases)
@@ -41,6 +44,7 @@ from visualization_msgs.msg import MarkerArray
 
 from dynmanip_core.config import load_library
 from dynmanip_core.model import CatchGoal
+from dynmanip_core.plan_worker import PlanCancelledError, PlanWorker
 
 from . import conversions as cv
 from .params import PLANNER, ParamCache, ParamSpec, declare_config_dir, load_node_defaults
@@ -123,6 +127,8 @@ class PlannerNode(Node):
         self.last = None
         self.worker = None
         self.cancel = threading.Event()
+        # started now: the child imports the planner while the node comes up
+        self.plan_worker = PlanWorker(self.config_dir) if self.p["plan_process"] else None
 
         self.trajectory_pub = self.create_publisher(JointTrajectory, "/planner/trajectory",
                                                     LATCHED)
@@ -213,26 +219,29 @@ class PlannerNode(Node):
 
     def destroy_node(self):
         worker = self.worker
-        self.cancel.set()  # the running plan stops after its current start
+        self.cancel.set()  # in process, the running plan stops after its current start
+        if self.plan_worker is not None:
+            self.plan_worker.cancel()  # a worker process is stopped at once
         if worker is not None and worker.is_alive():
-            self.get_logger().info("shutting down: waiting for the running plan's current "
-                                   "start to finish")
+            self.get_logger().info("shutting down: waiting for the running plan to stop")
             worker.join(timeout=120.0)
+        if self.plan_worker is not None:
+            self.plan_worker.close()
         return super().destroy_node()
 
     def _plan(self, name, response):
-        try:
-            from dynmanip_core.planner import plan as plan_fn
-        except ImportError as exc:
-            self.counts["errors"] += 1
-            return self._answer(response, False, {"task": name,
-                                                  "error": f"planner unavailable: {exc}"})
         overrides = self._overrides(name) if name in self.library.tasks else {}
         t0 = time.perf_counter()
         try:
-            result = plan_fn(self.library, name, overrides or None,
-                             progress=self._progress_callback)
-        except PlanCancelled as exc:
+            if self.plan_worker is not None:
+                result = self.plan_worker.plan(name, overrides or None,
+                                               progress=self._progress_callback,
+                                               cancel_check=self._cancel_check)
+            else:
+                from dynmanip_core.planner import plan as plan_fn
+                result = plan_fn(self.library, name, overrides or None,
+                                 progress=self._progress_callback)
+        except (PlanCancelled, PlanCancelledError) as exc:
             return self._answer(response, False, {"task": name, "error": f"cancelled: {exc}"})
         except (ValueError, KeyError) as exc:
             self.counts["errors"] += 1
@@ -241,7 +250,10 @@ class PlannerNode(Node):
                                                   "overrides": overrides})
         except Exception as exc:  # report it, keep serving
             self.counts["errors"] += 1
-            self.get_logger().error(f"planning {name!r} raised:\n{traceback.format_exc()}")
+            remote = getattr(exc, "remote_traceback", "")
+            self.get_logger().error(f"planning {name!r} raised:\n{traceback.format_exc()}"
+                                    + (f"\nin the worker process:\n{remote}" if remote
+                                       else ""))
             return self._answer(response, False, {
                 "task": name, "error": f"internal planner error: {type(exc).__name__}: {exc}"})
         elapsed = time.perf_counter() - t0
@@ -269,9 +281,12 @@ class PlannerNode(Node):
             "phases": info["phases"], "worst_violation": (result.check or {}).get("worst"),
             "feasible": (result.check or {}).get("feasible"), "plan_file": plan_file})
 
-    def _progress_callback(self, run=None, *args, **kwargs):
+    def _cancel_check(self):
         if self.cancel.is_set():
             raise PlanCancelled("the planner node is shutting down")
+
+    def _progress_callback(self, run=None, *args, **kwargs):
+        self._cancel_check()
         if isinstance(run, dict):
             self.progress = {k: run.get(k) for k in ("start", "kind", "iterations", "mu",
                                                      "feasible", "time")}
