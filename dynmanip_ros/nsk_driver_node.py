@@ -111,7 +111,7 @@ class NskDriverNode(Node):
         self.fault = ""
         self.counts = {"received": 0, "rejected": 0, "late": 0, "late_wall": 0, "superseded": 0,
                        "ignored_after_fault": 0, "faults": 0, "steps": 0,
-                       "max_steps_per_tick": 0, "skipped_time": 0.0}
+                       "max_steps_per_tick": 0, "skipped_time": 0.0, "max_behind": 0.0}
         self.last_rejection = ""
         self.margins = collections.deque(maxlen=5000)  # stamp - clock at arrival, s
         self.peak_torque_seen = 0.0
@@ -213,6 +213,8 @@ class NskDriverNode(Node):
         # steps past their stamps (dynmanip_ros.queues).
         take_pending(self.command_sub, self.command_callback)
         now = self._now()
+        # how far the simulation is behind the clock when the loop gets the interpreter back
+        self.counts["max_behind"] = max(self.counts["max_behind"], now - self.t)
         if now - self.t > self.p["max_catch_up"]:
             skipped = now - self.t - self.dt
             self.counts["skipped_time"] += skipped
@@ -369,6 +371,7 @@ class NskDriverNode(Node):
             "last_rejection": self.last_rejection, "faults": c["faults"],
             "fault": self.fault, "buffered": len(self.buffer), "servo_steps": c["steps"],
             "max_steps_per_tick": c["max_steps_per_tick"], "skipped_time": c["skipped_time"],
+            "max_behind": c["max_behind"],
             "task": self.task_name, "mu_true": self.p["mu_true"],
             "object_mode": str(self.sim.mode) if self.sim is not None else "",
             "object_surface": str(self.sim.surface) if self.sim is not None else "",

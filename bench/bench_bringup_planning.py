@@ -1,0 +1,143 @@
+"""Planning inside the one-process bring-up: what a plan costs the other nodes' loops.
+
+    python bench/bench_bringup_planning.py [--tasks NAME ...] [--repeat N] [--write FILE]
+
+The Python bring-up (``dynmanip bringup``, ``dynmanip demo``, the tests) runs the planner, the
+executor and the simulated NSK driver in one interpreter.  For each task (default: snatch and
+rolling_throw) and each way of planning (planner parameter ``plan_process`` true: in the
+planner's worker process; false: in a thread of the bring-up's process), a fresh bring-up
+plans the task once through ``/planner/plan/<task>`` while the driver holds the arm, and this
+reports, medians over ``--repeat`` bring-ups (default 3):
+
+* the plan's wall time (the Trigger answer's ``plan_time``);
+* from the driver's diagnostics: ``max_behind``, the most the servo loop's simulation fell
+  behind the clock (its timer is due every 2 ms; a loop starved of the interpreter lock falls
+  behind by the length of the starvation), and ``skipped_time``, the simulated time it gave
+  up on after stalls beyond ``max_catch_up`` (0.5 s).
+
+Prints progress lines to stderr and the Markdown report to stdout; ``--write FILE`` replaces
+the section between ``<!-- bringup-planning:begin -->`` and ``<!-- bringup-planning:end -->``
+of FILE (appended with a heading if absent).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("ROS_DOMAIN_ID", str(110 + os.getpid() % 100))
+
+from dynmanip_core import planner  # noqa: E402
+from dynmanip_ros.bringup import Bringup  # noqa: E402
+from dynmanip_ros.client import SuiteClient  # noqa: E402
+
+BEGIN, END = "<!-- bringup-planning:begin -->", "<!-- bringup-planning:end -->"
+HEADING = "## Planning inside the bring-up (bench/bench_bringup_planning.py)"
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+def driver_values(client):
+    """The values of the driver's next diagnostics status (published after this call)."""
+    with client.lock:
+        n = len(client.diagnostics)
+    d = client.wait_for(lambda: next((d for d in client.diagnostics[n:]
+                                      if d[0] == "dynmanip/nsk_driver"), None), timeout=30.0)
+    if d is None:
+        raise SystemExit("no diagnostics from the driver")
+    return d[3]
+
+
+def one_run(task, in_process):
+    planner._CACHE.clear()  # the thread planner's memo lives in this process
+    with Bringup(params={"planner": {"plan_process": not in_process}}) as suite:
+        client = SuiteClient(suite, name="bench_bringup_planning")
+        before = driver_values(client)
+        ok, answer = client.call(f"/planner/plan/{task}", timeout=1800.0)
+        if not ok:
+            raise SystemExit(f"{task}: {answer}")
+        after = driver_values(client)
+    return {"plan_time": float(answer["plan_time"]), "mu": float(answer["mu"]),
+            "max_behind": float(after["max_behind"]),
+            "max_behind_before": float(before["max_behind"]),
+            "skipped_time": float(after["skipped_time"])}
+
+
+def report(rows, args):
+    la = os.getloadavg()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                            capture_output=True, text=True).stdout.strip() or "?"
+    med = statistics.median
+    lines = [
+        f"Measured {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC on "
+        f"{os.cpu_count()} cores, Python {platform.python_version()}; code at {commit}; load "
+        f"average {la[0]:.1f}, {la[1]:.1f}, {la[2]:.1f} at the end.  Command: `python "
+        f"bench/bench_bringup_planning.py --repeat {args.repeat} --tasks "
+        f"{' '.join(args.tasks)}`.  Medians over {args.repeat} fresh bring-ups per row; "
+        "*servo loop behind* is the most the driver's 1 kHz simulation fell behind the clock "
+        "during the bring-up's life (mostly while planning; at most "
+        f"{max(r['max_behind_before'] for rs in rows.values() for r in rs) * 1e3:.0f} ms "
+        "before the plan request), *skipped* the simulated time it gave up after stalls "
+        "over 0.5 s.", "",
+        "| task | planned in | plan time | servo loop behind (max over runs) | skipped |",
+        "|---|---|---|---|---|"]
+    for (task, in_process), rs in rows.items():
+        lines.append(
+            f"| {task} | {'a thread of the bring-up' if in_process else 'the worker process'}"
+            f" | {med(r['plan_time'] for r in rs):.2f} s | "
+            f"{med(r['max_behind'] for r in rs) * 1e3:.0f} ms "
+            f"({max(r['max_behind'] for r in rs) * 1e3:.0f} ms) | "
+            f"{med(r['skipped_time'] for r in rs):.2f} s |")
+    return "\n".join(lines) + "\n"
+
+
+def write_section(path, body):
+    path = Path(path)
+    text = path.read_text() if path.exists() else ""
+    block = f"{BEGIN}\n{body}{END}"
+    if BEGIN in text and END in text:
+        text = text[:text.index(BEGIN)] + block + text[text.index(END) + len(END):]
+    else:
+        text = text.rstrip("\n") + f"\n\n{HEADING}\n\n{block}\n"
+    path.write_text(text)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--tasks", nargs="+", default=["snatch", "rolling_throw"])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--write", default=None)
+    args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error("--repeat must be at least 1")
+    rows = {}
+    for task in args.tasks:
+        for in_process in (False, True):
+            key = (task, in_process)
+            rows[key] = []
+            for i in range(args.repeat):
+                r = one_run(task, in_process)
+                rows[key].append(r)
+                log(f"{task}, {'thread' if in_process else 'worker process'}, run {i + 1}/"
+                    f"{args.repeat}: planned in {r['plan_time']:.2f} s (mu {r['mu']:.4f}), "
+                    f"servo loop behind by up to {r['max_behind'] * 1e3:.0f} ms, skipped "
+                    f"{r['skipped_time']:.2f} s")
+    text = report(rows, args)
+    print(text)
+    if args.write:
+        write_section(args.write, text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
