@@ -483,7 +483,7 @@ def _obstacles(src, key, value) -> tuple:
 
 _TASK_REQUIRED = ("object", "phases", "knots", "samples", "initial")
 _TASK_OPTIONAL = ("description", "objective", "objective_weight", "mu", "mu_max", "roll",
-                  "goal", "limits", "end_at_rest", "obstacles")
+                  "goal", "limits", "end_at_rest", "obstacles", "planner")
 
 
 def _task(src, key, name, value, arm, objects) -> Task:
@@ -584,7 +584,27 @@ def _task(src, key, name, value, arm, objects) -> Task:
 
     if "obstacles" in raw:
         kw["obstacles"] = _obstacles(src, _join(key, "obstacles"), raw["obstacles"])
+    if "planner" in raw:
+        kw["planner"] = _planner_options(src, _join(key, "planner"), raw["planner"])
     return Task(**kw)
+
+
+def _planner_options(src, key, value) -> tuple:
+    """A task's planner options: names of dynmanip_core.problem.PLANNER_DEFAULTS, each of its
+    default's type; as sorted (name, value) pairs."""
+    from .problem import PLANNER_DEFAULTS  # problem imports this module
+    raw = _mapping(src, key, value, optional=tuple(PLANNER_DEFAULTS))
+    out = []
+    for name in sorted(raw):
+        default, k = PLANNER_DEFAULTS[name], _join(key, name)
+        if isinstance(default, bool):
+            v = _boolean(src, k, raw[name])
+        elif isinstance(default, int):
+            v = _integer(src, k, raw[name], minimum=1)
+        else:
+            v = _number(src, k, raw[name], nonnegative=True)
+        out.append((name, v))
+    return tuple(out)
 
 
 def _sequence(src, key, name, value, tasks, objects, arm) -> Sequence:

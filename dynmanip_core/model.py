@@ -243,6 +243,7 @@ class Task:
     end_at_rest: bool = True  # contact phases end with the arm at rest (if no flight)
     durations: tuple = ()  # ((phase_key, (min, max)), ...) phase keys g1, roll, g2, flight
     obstacles: tuple = ()  # of Obstacle
+    planner: tuple = ()  # ((option, value), ...): planner options this task sets (its rows)
     description: str = ""
 
 

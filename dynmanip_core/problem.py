@@ -65,6 +65,15 @@ PLANNER_DEFAULTS = {
     #                        kinetic energy stays below (1 - this) of the energy barrier to
     #                        tip on over that vertex (the row models the arm's motion at the
     #                        landing instant alone, hence a wide margin)
+    "roll_exact_onset": False,  # a roll begins exactly as the lifting end's normal force
+    #                              reaches zero (an equality at the last sample of g1)
+    "roll_min_rate": 0.0,  # rad/s (0: off): a roll turns at least this fast relative to the
+    #                       arm once it is roll_rate_ramp into the roll, so it crosses its
+    #                       tipping point (CM over the pivot) decisively rather than hanging
+    #                       near that unstable balance, where small errors grow
+    "roll_rate_ramp": 0.25,  # s: the least rate rises from 0 over this time, quadratically
+    #                          (a roll that starts exactly at its onset starts from rest with
+    #                          zero angular acceleration)
     "maxiter": 150,
     "ftol": 1e-10,
 }
@@ -222,7 +231,8 @@ class ManipulationProblem:
 
     def __init__(self, arm: Arm, obj: RigidObject, task: Task, options=None):
         self.arm, self.obj, self.task = arm, obj, task
-        self.opts = check_options(options)
+        # the task's own options (its config's `planner:`), then the caller's
+        self.opts = check_options({**dict(task.planner), **(options or {})})
         self.spline = UniformCubicBSpline(task.knots)
         if int(task.samples) != task.samples or task.samples < 2:
             raise ValueError(f"task {task.name!r}: samples must be an integer >= 2 per "
@@ -681,8 +691,36 @@ class ManipulationProblem:
             margins[0:2, -1] = 0.0
         if key == "g2":
             margins[0:2, 0] = 0.0
-        return self._add(Block(f"grasp[{key}]", "ineq", (6 + n_obs) * self.p,
-                               "m g (cone: f1n, f2n, mu Fn -+ Ft); peak torque", key), fun)
+        block = self._add(Block(f"grasp[{key}]", "ineq", (6 + n_obs) * self.p,
+                                "m g (cone: f1n, f2n, mu Fn -+ Ft); peak torque", key), fun)
+        if key == "g1" and "roll" in self.contact_phases and self.opts["roll_exact_onset"]:
+            return block, self._add_roll_onset(sample)
+        return block
+
+    def _add_roll_onset(self, sample):
+        """The exact roll onset (planner option ``roll_exact_onset``): at the end of g1 the
+        normal force at the end of the edge that lifts is zero, f_lift(t_roll) / (m g) = 0.
+
+        The grasp rows alone ask f_lift >= 0 up to the onset, and the roll, which starts
+        from rest flush, must then turn the right way; together they leave f_lift anywhere
+        in [0, a few 1e-3 m g] at the planned onset, and an object that in truth starts to
+        turn only once f_lift reaches zero starts late (ms).  The pivot is the edge's end
+        vertex (i + 1) for a clockwise roll, so the start vertex (f1n) lifts, and the other
+        way round."""
+        lift = 0 if self.roll["vertex"] != self.task.contact.edge else 1
+
+        def fun(it):
+            ph = it["phase"]["g1"]
+            u = ph["u"][:, -1:]
+            mu = np.full(1, float(it["mu"]))
+            vals, parts = complex_step(sample, [u[0], u[1], u[2], mu],
+                                       values_only=it["values_only"])
+            if parts is None:
+                return vals[lift], None
+            jac = parts[lift, 0, :3] @ ph["du"][:, -1]
+            return vals[lift], jac[None]
+        return self._add(Block("roll_onset", "eq", 1, "m g (normal force of the lifting end)",
+                               "g1"), fun)
 
     def landing_can_tip_on(self):
         """Whether a roll's landing impact can leave the object turning on over the landing
@@ -791,8 +829,9 @@ class ManipulationProblem:
         ineq = self._add(Block("roll", "ineq", (6 + n_obs) * self.p_roll - 4,
                                "m g (cone); peak torque; rad (psi bounds)", "roll"), fun)
 
+        rate = self._add_roll_min_rate()
         if "g2" not in self.contact_phases:  # a rolling throw releases mid-roll
-            return (ineq,)
+            return (ineq,) + rate
 
         # The landing edge's far vertex w strikes the arm (relative to which the object turns
         # at dpsi about the pin P).  A plastic impact at w that sticks needs its impulse
@@ -852,7 +891,42 @@ class ManipulationProblem:
                 return np.array([ph["psi"][-1] - psi_goal]), None
             return np.array([ph["psi"][-1] - psi_goal]), ph["dpsi_dz"][-1][None]
         eq = self._add(Block("roll_completed", "eq", 1, "rad", "roll"), fun_done)
-        return ineq, land, eq
+        return (ineq,) + rate + (land, eq)
+
+    def _add_roll_min_rate(self):
+        """The least roll rate (planner option ``roll_min_rate``, off at 0): at every roll
+        sample k after the onset, in the roll's sense,
+
+            sense dpsi_k >= w_min min(1, ((t_k - t_roll) / t_ramp)^2),
+
+        scaled by w_min.  A roll that is slow where its CM passes over the pivot (an
+        inverted pendulum there, whose errors grow about e^(14 t) for the block) hangs on
+        the last bits of its energy: a late onset or a small model difference decides how
+        long it balances and how fast it lands.  The ramp lets it start from rest."""
+        w_min = float(self.opts["roll_min_rate"])
+        if w_min <= 0:
+            return ()
+        ramp = float(self.opts["roll_rate_ramp"])
+        if ramp <= 0:
+            raise ValueError(f"planner option roll_rate_ramp must be > 0, got {ramp}")
+        sense = float(np.sign(self.roll["psi_goal"] - self.roll["psi0"]))
+        frac = np.linspace(0.0, 1.0, self.p_roll)[1:]
+        i_roll = self.i_dur["roll"]
+
+        def fun(it):
+            ph = it["phase"]["roll"]
+            d = float(it["dur"]["roll"])
+            u = frac * d / ramp
+            ramped = u < 1.0
+            need = np.where(ramped, u * u, 1.0)
+            vals = sense * ph["dpsi"][1:] / w_min - need
+            if it["values_only"]:
+                return vals, None
+            jac = sense * ph["ddpsi_dz"][1:] / w_min
+            jac[:, i_roll] -= np.where(ramped, 2.0 * u * frac / ramp, 0.0)
+            return vals, jac
+        return (self._add(Block("roll_min_rate", "ineq", self.p_roll - 1,
+                                "roll_min_rate (rad/s)", "roll"), fun),)
 
     # flight ------------------------------------------------------------------------------
     def _release_fun(self):

@@ -29,6 +29,8 @@ TOLERANCES = {
     "time": 2e-3,  # s: catch timing
     "clearance": 2e-3,  # m
     "tip_on": 2e-3,  # m g |c - w|: a roll's landing leaves the object short of tipping on
+    "onset": 2e-3,  # s: a roll with an exact onset begins (the lifting end's normal force
+    #                 reaches zero, the object still flush) this soon after the planned onset
 }
 
 
@@ -78,6 +80,24 @@ def _tip_on_excess(obj, r, geom, w_B, r_v, r_w, J, psi, dpsi, th, dth, ddth) -> 
     barrier = m * float(np.max(heights) - heights[0])
     ke = 0.5 * (I + m * rw ** 2) * w_rel ** 2 if sense * w_rel > 0 else 0.0
     return (ke - barrier) / (m * GRAVITY * rw)
+
+
+def _onset_delay(problem, g, arm_state, t_roll, window=0.01, step=1e-5) -> float:
+    """How long after the planned onset t_roll a roll actually begins: the first time the
+    normal force at the end of the edge that lifts (not the pivot vertex; q1 is the edge's
+    start) reaches zero with the object still flush on g1's edge and the arm following the
+    plan on.  0 if it has by t_roll (the grasp's tip check covers an early onset); the
+    window (s) if not within it."""
+    obj = problem.obj
+    lift = 1 if problem.roll["vertex"] == g["edge"] else 0
+    t = t_roll + np.arange(0.0, window + step / 2, step)
+    th, dth, ddth = arm_state(t)
+    a_W = point_acceleration(th, dth, ddth, g["c_L"])
+    F_W = obj.mass * (a_W - np.array([0.0, -GRAVITY]))
+    F_S = np.einsum("nji,nj->ni", rot(th + problem.surface.angle), F_W)
+    f_lift = grasp_margins(F_S, obj.inertia * ddth, g["q1"], g["length"], 1.0)[:, lift]
+    down = np.nonzero(f_lift <= 0.0)[0]
+    return float(t[down[0]] - t_roll) if len(down) else window
 
 
 def recheck(problem, z, density: int = 4) -> dict:
@@ -138,6 +158,14 @@ def recheck(problem, z, density: int = 4) -> dict:
             need_mu = max(need_mu, float(np.max(np.abs(Ft) / np.maximum(Fn, 1e-12))))
             add("roll.psi_bounds", max(np.max(r["lo"] - psi[1:-1]), np.max(psi[1:-1] - r["hi"])),
                 "angle")
+            if opts["roll_min_rate"] > 0:
+                # the least roll rate, relative to the arm, in the roll's sense, on the
+                # dense grid: w_min once roll_rate_ramp into the roll, quadratic before
+                sense = np.sign(r["psi_goal"] - r["psi0"])
+                since = np.linspace(0.0, d, N + 1)
+                need = opts["roll_min_rate"] * np.minimum(
+                    1.0, since / opts["roll_rate_ramp"]) ** 2
+                add("roll.min_rate", np.max(need[1:] - sense * dpsi[1:]), "velocity")
             if "g2" in problem.contact_phases:
                 add("roll_completed", abs(psi[-1] - r["psi_goal"]), "angle")
                 # the landing edge's far vertex strikes: a sticking plastic impact
@@ -180,6 +208,8 @@ def recheck(problem, z, density: int = 4) -> dict:
                 add(f"grasp[{key}].tip_at_handover", -np.min(tip[hand]), "tip")
             add(f"grasp[{key}].friction", -np.min(margins[:, 2:]) / (obj.mass * GRAVITY),
                 "force")
+            if key == "g1" and "roll" in problem.contact_phases and opts["roll_exact_onset"]:
+                add("roll_onset", _onset_delay(problem, g, arm_state, start + d), "onset")
             need_mu = max(need_mu, float(np.max(np.abs(F_S[:, 0])
                                                 / np.maximum(F_S[:, 1], 1e-12))))
             tau_obj = object_torque(point_position(th, c), F_W, obj.inertia * ddth)

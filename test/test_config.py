@@ -183,6 +183,7 @@ def test_full_task_schema_maps_onto_the_model(tmp_path):
         "limits": {"theta": [-1.5, 1.5], "theta_end": [-1.0, 1.0],
                    "durations": {"flight": [0.1, 0.8], "g1": [0.2, 1.0], "roll": [0.1, 0.5]}},
         "end_at_rest": False,
+        "planner": {"roll_min_rate": 1, "roll_exact_onset": True, "roll_substeps": 8},
         "obstacles": [{"name": "table", "start": [0.2, -0.3], "end": [0.6, -0.3]},
                       {"name": "shelf", "start": [0.2, 0.3], "end": [0.4, 0.3],
                        "thickness": 0.03}],
@@ -215,6 +216,11 @@ def test_full_task_schema_maps_onto_the_model(tmp_path):
     assert (table.name, table.start, table.end) == ("table", (0.2, -0.3), (0.6, -0.3))
     assert table.thickness == Obstacle("x", (0.0, 0.0), (1.0, 0.0)).thickness  # the default
     assert shelf.thickness == 0.03
+    # planner options, by name, each of its default's type
+    assert toss.planner == (("roll_exact_onset", True), ("roll_min_rate", 1.0),
+                            ("roll_substeps", 8))
+    assert isinstance(toss.planner[1][1], float)
+    assert lib.tasks["lob"].planner == ()
     assert lib.tasks["lob"].goal == StateGoal(values=(("x", 0.5), ("dphi", 0.0)))
     grab = lib.tasks["grab"]
     assert grab.contact.kind == "point" and (grab.contact.vertex, grab.contact.psi) == (0, 0.3)
@@ -415,6 +421,12 @@ BAD = [
      "tasks.carry.phases", r"needs a contact phase"),
     ("empty-phases", "tasks", put(CARRY + ".phases", ""),
      "tasks.carry.phases", r"empty phase string"),
+    ("unknown-planner-option", "tasks", put(CARRY + ".planner", {"roll_speed": 1.0}),
+     "tasks.carry.planner.roll_speed", r"unknown key 'roll_speed' \(allowed: .*roll_min_rate"),
+    ("planner-option-text", "tasks", put(CARRY + ".planner", {"roll_exact_onset": "yes"}),
+     "tasks.carry.planner.roll_exact_onset", r"expected true or false, got str 'yes'"),
+    ("planner-option-negative", "tasks", put(CARRY + ".planner", {"roll_min_rate": -1.0}),
+     "tasks.carry.planner.roll_min_rate", r"must not be negative, got -1\.0"),
     ("unknown-task-key", "tasks", put(CARRY + ".speed", 1.0),
      "tasks.carry.speed", r"unknown key 'speed' \(allowed: .*description.*samples\)"),
     ("missing-initial", "tasks", drop(CARRY + ".initial"),
