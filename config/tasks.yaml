@@ -194,12 +194,17 @@ tasks:
   # onto its short face (edge 1, from s = 0.926 m).  assumption: samples 30 (not 20): at 20
   # the solver's roll integration ends 2.3 mrad off the re-check's 4x finer one, over its
   # 2 mrad tolerance.  The roll-landing rows keep vertex 2's plastic impact from leaving the
-  # block enough energy to tip on over vertex 2 (tip_on_margin 0.2): as planned, edge 1 lands
-  # at 8.7 rad/s, with the arm's far end accelerating downwards, and the block rocks and
-  # settles on it.  Known gap (README): the 0.78 s roll lingers near the tipping point (CM
-  # over vertex 1), where a replay's small onset delay grows about e^(14 t); replayed, it
-  # starts 4 ms late, lands 92 ms early at 12.1 rad/s and tips on onto edge 2.  Shorter rolls
-  # (limits.durations.roll up to 0.45 s) find no plan.
+  # block enough energy to tip on over vertex 2 (tip_on_margin 0.2).
+  # assumption (planner rows against the roll's instability, README "The demo"): the block
+  # pivoting on vertex 1 is an inverted pendulum, whose errors grow about e^(14 t).  Without
+  # them the minimum-mu roll (mu 1.589, 0.78 s) crossed its tipping point (CM over vertex 1)
+  # at 0.7 rad/s and began with vertex 0 still carrying 0.003 m g, so a replay began it 4 ms
+  # late, landed 92 ms early at 12.1 rad/s and tipped on onto edge 2.  Here the roll begins
+  # exactly as vertex 0's normal force reaches zero (roll_exact_onset) and turns at least
+  # 1.5 rad/s relative to the arm once 0.25 s into it (roll_min_rate, roll_rate_ramp: the
+  # least rate rises quadratically from rest).  A roll begun 4 ms late then lands within
+  # 6 ms of the plan, at 8.3 rad/s instead of 8.6 (model roll); the price is mu 1.632.
+  # (Rates 1.0 and 1.2 rad/s, 2.0, and ramps 0.3 and 0.35 s found no plan in 8 starts.)
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block
@@ -213,6 +218,7 @@ tasks:
       dtheta: 0.0
       contact: {surface: top, s: 0.85, edge: 0}
     roll: {to_edge: 1}
+    planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25}
     limits:
       theta_end: [-0.3, 0.3]
       durations:

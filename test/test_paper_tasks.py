@@ -93,9 +93,10 @@ def test_rolling_throw_mu_near_the_geometric_bound(library):
 # throw: about 3 to 6 minutes on a loaded 2-core machine), more than the default limit.
 DEMO_TIME = pytest.mark.timeout(1200)
 DEMO_REPLAY = pytest.mark.xfail(
-    strict=True, reason="known: the demo's roll (demo_roll, long face onto short face, "
-    "mu 1.59) lingers near its tipping point; replayed, it starts 4 ms late, lands 0.17 s "
-    "early, too fast, and the block tips on over the far corner onto the next face (README)")
+    strict=True, reason="known: the demo's roll now lands and settles (README), but the "
+    "block reaches the rolling throw 1.5 mm further along the top face than planned (the "
+    "throw's catch and the roll's rocking landing); its roll then starts 7 ms late, the "
+    "cube lands on a corner, flies off it and ends on the wrong face, 206 mm off")
 
 
 @pytest.mark.parametrize("name", ["snatch", "throw", "roll", "rolling_throw",

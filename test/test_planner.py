@@ -272,6 +272,63 @@ def test_recheck_tip_on_agrees_with_the_planner_row(task):
     assert live > 100
 
 
+ROLL_ROWS = {"roll_exact_onset": True, "roll_min_rate": 1.5, "roll_rate_ramp": 0.25}
+
+
+def test_demo_roll_has_the_roll_rows():
+    # the demo's roll asks for them in its config (`planner:`); the paper's tasks do not
+    assert dict(LIB.tasks["demo_roll"].planner) == ROLL_ROWS
+    names = [b.name for b in build("demo_roll").blocks]
+    assert "roll_onset" in names and "roll_min_rate" in names
+    for t in ("snatch", "throw", "roll", "rolling_throw"):
+        assert not {"roll_onset", "roll_min_rate"} & {b.name for b in build(t).blocks}, t
+
+
+@pytest.mark.parametrize("task", ["roll", "rolling_throw", "snatch"])
+def test_jacobian_of_roll_rows_on_other_tasks(task):
+    # the rows where no shipped config asks for them: a roll after a grasp (grg, grf; the
+    # snatch, rg, has no grasp before its roll and so no onset row), both design points
+    t = LIB.tasks[task]
+    problem = ManipulationProblem(LIB.arm, LIB.objects[t.object], t, ROLL_ROWS).add_defaults()
+    names = [b.name for b in problem.blocks]
+    assert ("roll_onset" in names) == (t.phases != "rg") and "roll_min_rate" in names
+    for z in design_points(problem):
+        fd = finite_differences(problem, z)
+        for name in ("roll_onset", "roll_min_rate"):
+            if name in fd:
+                assert np.count_nonzero(fd[name].J) > 0, name
+                bad = jacobian_errors(fd[name].J, fd[name])
+                assert not bad.any(), _describe(bad, fd[name].J, fd[name])
+
+
+@pytest.mark.parametrize("point", [0, 1])
+def test_recheck_roll_rows_agree_with_the_planner_rows(point):
+    # the re-check's least rate (on its 4x denser grid, which holds the solver's samples)
+    # is at least the planner row's worst shortfall; its onset delay is 0 exactly where the
+    # planner row says the lifting end carries nothing by the onset, and the grasp formula
+    # it uses gives the planner row's force at the onset
+    from dynmanip_core.bspline import UniformCubicBSpline
+    from dynmanip_core.recheck import _onset_delay
+    problem = build("demo_roll")
+    z = design_points(problem)[point]
+    blocks = evaluate_all(problem, z)
+    chk = {c["constraint"]: c["violation"] for c in recheck(problem, z)["violations"]}
+    w_min = problem.opts["roll_min_rate"]
+    short = max(0.0, -float(np.min(blocks["roll_min_rate"][0]))) * w_min
+    # (their RK4 grids differ: the rates agree to ~1e-9 relative)
+    assert chk.get("roll.min_rate", 0.0) >= short - 1e-6 * max(short, 1.0)
+    knots, dur, _ = problem.unpack(z)
+    T = sum(dur[k] for k in problem.contact_phases)
+    spline = UniformCubicBSpline(problem.task.knots)
+
+    def arm_state(t):
+        return spline.evaluate(knots, T, t)
+    f_onset = float(blocks["roll_onset"][0][0])
+    delay = _onset_delay(problem, problem.geom["g1"], arm_state, dur["g1"])
+    assert (delay == 0.0) == (f_onset <= 0.0)
+    assert chk.get("roll_onset", 0.0) == pytest.approx(delay)
+
+
 TEST_OF_TEST = [("carry", "grasp[g1]"), ("throw", "catch"), ("throw", "objective"),
                 ("roll", "roll"), ("roll", "objective"), ("rolling_throw", "release_goal"),
                 ("rolling_throw", "catch"), ("snatch", "roll")]
@@ -327,7 +384,9 @@ def test_constraint_values_stack_the_blocks(task):
 # ------------------------------------------------------------------------------ structure
 
 # blocks by phase sequence, in the order add_defaults adds them; then, without a flight,
-# end_at_rest (if the task ends at rest) and end_angle (if it bounds the end angle)
+# end_at_rest (if the task ends at rest) and end_angle (if it bounds the end angle); with
+# the planner options that ask for them (a task's `planner:`), roll_onset after grasp[g1]
+# and roll_min_rate after roll
 BLOCKS_BY_PHASES = {
     "g": ["initial_state", "speed_limits", "grasp[g1]"],
     "rg": ["initial_state", "speed_limits", "roll", "roll_landing", "roll_completed",
@@ -340,9 +399,10 @@ BLOCKS_BY_PHASES = {
 KINDS = {"initial_state": "eq", "speed_limits": "ineq", "grasp[g1]": "ineq",
          "grasp[g2]": "ineq", "roll": "ineq", "roll_landing": "ineq", "roll_completed": "eq",
          "release_goal": "eq",
-         "catch": "ineq", "end_at_rest": "eq", "end_angle": "ineq"}
+         "catch": "ineq", "end_at_rest": "eq", "end_angle": "ineq", "roll_onset": "eq",
+         "roll_min_rate": "ineq"}
 PHASE_OF = {"grasp[g1]": "g1", "grasp[g2]": "g2", "roll": "roll", "roll_landing": "roll",
-            "roll_completed": "roll",
+            "roll_completed": "roll", "roll_onset": "g1", "roll_min_rate": "roll",
             "release_goal": "flight", "catch": "flight"}
 
 
@@ -361,7 +421,9 @@ def expected_sizes(task, K, p):
             # object turning that way: not a rectangle landing on its long face)
             "roll_landing": 2 + (task.phases in ("rg", "grg") and build(task).landing_can_tip_on()),
             "release_goal": 3,  # x, y, phi of the catch pose
-            "end_at_rest": 2, "end_angle": 2, "catch": p - 2}
+            "end_at_rest": 2, "end_angle": 2, "catch": p - 2,
+            # the lifting end's normal force at the onset; the rate after the first sample
+            "roll_onset": 1, "roll_min_rate": p_roll - 1}
 
 
 def test_paper_tasks_have_their_phases_and_knots():
@@ -377,6 +439,10 @@ def test_blocks_per_phase_sequence(task):
     t = LIB.tasks[task]
     problem = build(t)
     expected = list(BLOCKS_BY_PHASES[t.phases])
+    if problem.opts["roll_exact_onset"] and "grasp[g1]" in expected and "roll" in expected:
+        expected.insert(expected.index("grasp[g1]") + 1, "roll_onset")
+    if problem.opts["roll_min_rate"] > 0 and "roll" in expected:
+        expected.insert(expected.index("roll") + 1, "roll_min_rate")
     if not problem.has_flight and t.end_at_rest:
         expected.append("end_at_rest")
     if not problem.has_flight and t.theta_end is not None:
