@@ -156,7 +156,7 @@ tasks:
   # face, mu >= 0.025 / 0.038 = 0.66 to tip it off a short face (the paper's bound of 1.0 for
   # the cube).  The roll must end on the face the rolling throw starts from, so one of the
   # two needs mu >= 1.5.  The demo puts it in the roll (long face onto short face, planned
-  # mu 1.59) and lets the rolling throw start standing on a short face (mu 0.66, its bound);
+  # mu 1.63) and lets the rolling throw start standing on a short face (mu 0.66, its bound);
   # in the first design's order (short onto long, mu 0.76, then a rolling throw off the long
   # face, edge 2 from s = 1.0 m) the rolling throw found no plan in 8 starts.
   # demo_throw: tossed off the palm onto the top face, a third of a turn counter-clockwise,
@@ -204,7 +204,8 @@ tasks:
   # 1.5 rad/s relative to the arm once 0.25 s into it (roll_min_rate, roll_rate_ramp: the
   # least rate rises quadratically from rest).  A roll begun 4 ms late then lands within
   # 6 ms of the plan, at 8.3 rad/s instead of 8.6 (model roll); the price is mu 1.632.
-  # (Rates 1.0 and 1.2 rad/s, 2.0, and ramps 0.3 and 0.35 s found no plan in 8 starts.)
+  # (Rates 1.0, 1.2 and 2.0 rad/s, ramps 0.3 and 0.35 s, and either row alone found no plan
+  # in 8 starts.)
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block

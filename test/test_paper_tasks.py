@@ -94,8 +94,8 @@ def test_rolling_throw_mu_near_the_geometric_bound(library):
 DEMO_TIME = pytest.mark.timeout(1200)
 DEMO_REPLAY = pytest.mark.xfail(
     strict=True, reason="known: the demo's roll now lands and settles (README), but the "
-    "block reaches the rolling throw 1.5 mm further along the top face than planned (the "
-    "throw's catch and the roll's rocking landing); its roll then starts 7 ms late, the "
+    "block comes out of the throw's catch 1.5 mm further along the top face than planned "
+    "and reaches the rolling throw there; its roll then starts 7 ms late, the "
     "cube lands on a corner, flies off it and ends on the wrong face, 206 mm off")
 
 
