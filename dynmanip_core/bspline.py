@@ -35,6 +35,28 @@ _POWER_COEFFS = np.array([
 _DERIV_COEFFS = tuple(tuple(float(np.prod(np.arange(p - k + 1, p + 1))) if k > 0 else 1.0
                             for p in range(4)) for k in range(4))
 
+_ARANGE4 = np.arange(4)
+_TABLES: dict = {}
+
+
+def _order_tables(orders):
+    """For derivative orders ``orders``: the exponent (orders, 4) of tau in column p of
+    each order's power row (clamped at 0 where p < k) and its coefficient (0 where p < k)."""
+    if orders not in _TABLES:
+        sel = np.array([[max(p - k, 0) for p in range(4)] for k in orders])
+        coef = np.array([[_DERIV_COEFFS[k][p] if p >= k else 0.0 for p in range(4)]
+                         for k in orders])
+        _TABLES[orders] = (sel, coef)
+    return _TABLES[orders]
+
+
+def _row_starts(n, K):
+    """Flat index of each row's first column in an (n, K) matrix: 0, K, 2K, ..."""
+    key = (n, K)
+    if key not in _TABLES:
+        _TABLES[key] = np.arange(n) * K
+    return _TABLES[key]
+
 
 class UniformCubicBSpline:
     """A uniform cubic B-spline with ``n_knots`` knot points on [0, T].
@@ -66,26 +88,28 @@ class UniformCubicBSpline:
             raise ValueError(f"duration T must be > 0, got {T!r}")
         t = np.atleast_1d(np.asarray(t, dtype=float))
         M = self.n_segments
-        u = np.clip(t * (M / T), 0.0, M)
+        u = np.minimum(np.maximum(t * (M / T), 0.0), M)  # clipped to [0, M]
         j = np.minimum(np.floor(u).astype(int), M - 1)
         tau = u - j
         n = len(t)
-        # tau ** e for e = 1..3, once for every order; d^k/dtau^k of tau^p is
-        # _DERIV_COEFFS[k][p] tau^(p - k) (tau^0 = 1)
-        tau_pow = (None, tau ** 1, tau ** 2, tau ** 3)
-        # each row's four nonzeros sit at columns j .. j + 3: flat indices into B
-        flat = ((np.arange(n) * self.n_knots + j)[:, None] + np.arange(4)).ravel()
         orders = tuple(orders)
-        # every order at once: powers (orders, n, 4) @ coefficients, scaled by (M / T)^k
-        powers = np.zeros((len(orders), n, 4))
-        for i, k in enumerate(orders):
-            for p in range(k, 4):
-                coef = _DERIV_COEFFS[k][p]
-                powers[i, :, p] = coef if p == k else coef * tau_pow[p - k]
-        scale = np.array([(M / T) ** k for k in orders])[:, None, None]
+        sel, coef = _order_tables(orders)
+        # powers (orders, n, 4): _DERIV_COEFFS[k][p] tau^(p - k) in column p (0 for p < k;
+        # the coefficient itself for p = k, tau^0 = 1): the columns [1, tau, tau^2, tau^3]
+        # gathered by exponent, times the coefficients
+        tau_pow = np.empty((4, n))
+        tau_pow[0] = 1.0
+        tau_pow[1] = tau
+        tau_pow[2] = tau ** 2
+        tau_pow[3] = tau ** 3
+        powers = np.ascontiguousarray((tau_pow[sel] * coef[:, :, None]).transpose(0, 2, 1))
+        MT = M / T
+        scale = np.array([MT ** k for k in orders])[:, None, None]
         local = powers @ _POWER_COEFFS * scale
+        # each row's four nonzeros sit at columns j .. j + 3: flat indices into B
+        flat = (_row_starts(n, self.n_knots) + j)[:, None] + _ARANGE4
         B = np.zeros((len(orders), n, self.n_knots))
-        B.reshape(len(orders), -1)[:, flat] = local.reshape(len(orders), -1)
+        B.reshape(len(orders), -1)[:, flat.ravel()] = local.reshape(len(orders), -1)
         return list(B)
 
     def evaluate(self, knots, T: float, t, orders=(0, 1, 2)) -> np.ndarray:
