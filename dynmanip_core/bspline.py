@@ -36,26 +36,31 @@ _DERIV_COEFFS = tuple(tuple(float(np.prod(np.arange(p - k + 1, p + 1))) if k > 0
                             for p in range(4)) for k in range(4))
 
 _ARANGE4 = np.arange(4)
-_TABLES: dict = {}
+_ORDER_TABLES: dict = {}
+_ROW_STARTS: dict = {}
+_END_POLYS: dict = {}  # (orders, tau bytes) -> local polynomials, at one or two samples
 
 
 def _order_tables(orders):
     """For derivative orders ``orders``: the exponent (orders, 4) of tau in column p of
     each order's power row (clamped at 0 where p < k) and its coefficient (0 where p < k)."""
-    if orders not in _TABLES:
+    if orders not in _ORDER_TABLES:
         sel = np.array([[max(p - k, 0) for p in range(4)] for k in orders])
         coef = np.array([[_DERIV_COEFFS[k][p] if p >= k else 0.0 for p in range(4)]
                          for k in orders])
-        _TABLES[orders] = (sel, coef)
-    return _TABLES[orders]
+        _ORDER_TABLES[orders] = (sel, coef)
+    return _ORDER_TABLES[orders]
 
 
 def _row_starts(n, K):
     """Flat index of each row's first column in an (n, K) matrix: 0, K, 2K, ..."""
     key = (n, K)
-    if key not in _TABLES:
-        _TABLES[key] = np.arange(n) * K
-    return _TABLES[key]
+    starts = _ROW_STARTS.get(key)
+    if starts is None:
+        starts = np.arange(n) * K
+        if len(_ROW_STARTS) < 64:  # the planner's few grids; anything else is computed
+            _ROW_STARTS[key] = starts
+    return starts
 
 
 class UniformCubicBSpline:
@@ -97,15 +102,24 @@ class UniformCubicBSpline:
         # powers (orders, n, 4): _DERIV_COEFFS[k][p] tau^(p - k) in column p (0 for p < k;
         # the coefficient itself for p = k, tau^0 = 1): the columns [1, tau, tau^2, tau^3]
         # gathered by exponent, times the coefficients
-        tau_pow = np.empty((4, n))
-        tau_pow[0] = 1.0
-        tau_pow[1] = tau
-        tau_pow[2] = tau ** 2
-        tau_pow[3] = tau ** 3
-        powers = np.ascontiguousarray((tau_pow[sel] * coef[:, :, None]).transpose(0, 2, 1))
+        # the local polynomials at tau (before the (M / T)^k scaling); at one or two
+        # samples (the ends of the motion, where tau is 0 or 1 every time) memoised, the
+        # same product either way
+        key = (orders, tau.tobytes()) if n <= 2 else None
+        poly = _END_POLYS.get(key) if key is not None else None
+        if poly is None:
+            tau_pow = np.empty((4, n))
+            tau_pow[0] = 1.0
+            tau_pow[1] = tau
+            tau_pow[2] = tau ** 2
+            tau_pow[3] = tau ** 3
+            powers = np.ascontiguousarray((tau_pow[sel] * coef[:, :, None]).transpose(0, 2, 1))
+            poly = powers @ _POWER_COEFFS
+            if key is not None and len(_END_POLYS) < 256:
+                _END_POLYS[key] = poly
         MT = M / T
         scale = np.array([MT ** k for k in orders])[:, None, None]
-        local = powers @ _POWER_COEFFS * scale
+        local = poly * scale
         # each row's four nonzeros sit at columns j .. j + 3: flat indices into B
         flat = (_row_starts(n, self.n_knots) + j)[:, None] + _ARANGE4
         B = np.zeros((len(orders), n, self.n_knots))
