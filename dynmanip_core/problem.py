@@ -517,10 +517,11 @@ class ManipulationProblem:
         return J
 
     # per-sample mechanics, complex-safe -------------------------------------------------
-    def _obstacle_terms(self, th, VL):
-        """Scaled heights of the object's vertices (link-frame coordinates VL, a list of
-        (x, y) pairs) above every task obstacle they are over; 1 where not over one."""
-        out, terms = [], []
+    def _obstacle_terms(self, th, vx, vy):
+        """Scaled heights of the object's vertices above every task obstacle they are over;
+        1 where not over one.  vx, vy: the vertices' link-frame coordinates, every vertex
+        along a leading axis (each vertex's the shape of th)."""
+        out = []
         ct, st = np.cos(th), np.sin(th)
         scale = self.opts["clearance_scale"]
         for ob in self.task.obstacles:
@@ -528,15 +529,20 @@ class ManipulationProblem:
             L = float(np.hypot(*(b - a)))
             tx, ty = (b - a) / L
             nx, ny = -ty, tx
-            for vx, vy in VL:
-                wx, wy = ct * vx - st * vy - a[0], st * vx + ct * vy - a[1]
-                along = wx * tx + wy * ty
-                height = wx * nx + wy * ny
-                over = (along.real >= 0) & (along.real <= L) & (height.real > -ob.thickness)
-                terms.append(np.where(over, height / scale, 1.0 + 0.0 * height))
-            out.append(_cmin(terms))  # the lowest vertex over this obstacle
-            terms = []
+            wx, wy = ct * vx - st * vy - a[0], st * vx + ct * vy - a[1]
+            along = wx * tx + wy * ty
+            height = wx * nx + wy * ny
+            over = (along.real >= 0) & (along.real <= L) & (height.real > -ob.thickness)
+            out.append(_cmin(np.where(over, height / scale, 1.0 + 0.0 * height)))  # the
+            # lowest vertex over this obstacle
         return out
+
+    @staticmethod
+    def _vertices_along(VLX, VLY, th):
+        """Fixed link-frame vertices (nv,) as arrays (nv, *th.shape) of th's type: x + 0 th."""
+        zero = 0.0 * th
+        ax = (slice(None),) + (None,) * np.ndim(th)
+        return VLX[ax] + zero, VLY[ax] + zero
 
     def _grasp_sample(self, g):
         obj, arm, opts = self.obj, self.arm, self.opts
@@ -549,6 +555,8 @@ class ManipulationProblem:
         cp, sp = np.cos(g["phi_L"]), np.sin(g["phi_L"])
         VL = [(c[0] + cp * v[0] - sp * v[1], c[1] + sp * v[0] + cp * v[1])
               for v in obj.vertices]
+        VLX = np.array([x for x, _ in VL])
+        VLY = np.array([y for _, y in VL])
 
         def fun(th, dth, ddth, mu):
             mu = mu * (1.0 - self.opts["friction_reserve"])
@@ -567,8 +575,7 @@ class ManipulationProblem:
                              (mu * Fn + Ft) / mg,
                              (tau_lim - tau) / arm.motor.peak_torque,
                              (tau_lim + tau) / arm.motor.peak_torque]
-                            + (self._obstacle_terms(th, [(x + 0.0 * th, y + 0.0 * th)
-                                                         for x, y in VL])
+                            + (self._obstacle_terms(th, *self._vertices_along(VLX, VLY, th))
                                if self.task.obstacles else []))
         return fun
 
@@ -600,15 +607,18 @@ class ManipulationProblem:
             cx, cy = P[0] - rx, P[1] - ry
             tau = (arm.inertia * ddth + arm.motor.viscous * dth + (cx * Fy - cy * Fx)
                    + m * rho ** 2 * alpha)
-            if self.task.obstacles:
-                VL = [(cx + cb * vk[0] - sb * vk[1], cy + sb * vk[0] + cb * vk[1])
-                      for vk in obj.vertices]
+            if self.task.obstacles:  # the vertices in link axes, along a leading axis
+                ax = (slice(None),) + (None,) * np.ndim(th)
+                VX, VY = obj.vertices[:, 0][ax], obj.vertices[:, 1][ax]
+                VLX = cx + cb * VX - sb * VY
+                VLY = cy + sb * VX + cb * VY
             e = opts["cone_margin"]
             return np.stack([(mu * Fn - Ft) / mg - e, (mu * Fn + Ft) / mg - e,
                              (tau_lim - tau) / arm.motor.peak_torque,
                              (tau_lim + tau) / arm.motor.peak_torque,
                              psi - lo, hi - psi]
-                            + (self._obstacle_terms(th, VL) if self.task.obstacles else []))
+                            + (self._obstacle_terms(th, VLX, VLY) if self.task.obstacles
+                               else []))
         return fun
 
     # ------------------------------------------------------------------ add_* blocks

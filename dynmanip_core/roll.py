@@ -166,8 +166,8 @@ class RollRK4:
         Ua = np.asarray(u_half, dtype=float)
         th_a, dth_a, ddth_a = Ua[:, 0], Ua[:, 1], Ua[:, 2]
         Px, Py, vx, vy, beta, D = f.Px, f.Py, f.vx, f.vy, f.beta, f.D
-        st_a = np.array([math.sin(x) for x in th_a.tolist()])
-        ct_a = np.array([math.cos(x) for x in th_a.tolist()])
+        st_a = np.array([math.sin(x) for x in th_a.tolist()], dtype=float)
+        ct_a = np.array([math.cos(x) for x in th_a.tolist()], dtype=float)
         dth2_a = dth_a * dth_a
         ax_a = -ddth_a * Py - dth2_a * Px + GRAVITY * st_a
         ay_a = ddth_a * Px - dth2_a * Py + GRAVITY * ct_a
@@ -205,7 +205,7 @@ class RollRK4:
             psi += h6 * (ka0 + 2 * ka1 + 2 * ka2 + ka3)
             dpsi += h6 * (kb0 + 2 * kb1 + 2 * kb2 + kb3)
             push_y((psi, dpsi))
-        y[1:] = np.array(ys).reshape(N, 2)
+        y[1:] = np.array(ys, dtype=float).reshape(N, 2)  # (dtype given: a faster copy)
         self.y = y
         self._rec = rec
         self._arm = (ax_a, ay_a, st_a, ct_a, dth_a, Px, Py, D)
@@ -220,7 +220,7 @@ class RollRK4:
         n = du_half.shape[-1]
         du_half = np.asarray(du_half, dtype=float)
         dh = np.asarray(dh, dtype=float)
-        R = np.array(rec).reshape(N, 4, 4)  # (step, quantity, stage)
+        R = np.array(rec, dtype=float).reshape(N, 4, 4)  # (step, quantity, stage)
         rx, ry, ka, kb = R[:, 0], R[:, 1], R[:, 2], R[:, 3]  # (N, 4)
         # the arm state at each stage: half-steps 2k, 2k + 1, 2k + 1, 2k + 2
         idx = 2 * np.arange(N)[:, None] + np.array([0, 1, 1, 2])[None, :]
