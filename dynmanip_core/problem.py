@@ -90,19 +90,34 @@ def complex_step(fun, inputs, n_out_axis_first=True, values_only=False):
     """
     k = len(inputs)
     nk = 1 if values_only else k
-    base = [np.asarray(x, dtype=complex) for x in inputs]
     stacked = []
-    for i in range(k):
-        pert = np.zeros((nk,) + base[i].shape, dtype=complex)
-        if i < nk:
-            pert[i] = 1j * CS_H
-        stacked.append(base[i][None] + pert)
+    for i, x in enumerate(inputs):
+        x = np.asarray(x)
+        stacked.append(x[None] + _perturbation(nk, i, x.shape))  # (as a complex sum)
     out = np.asarray(fun(*stacked))  # (m, k, *S)
     values = out[:, 0].real
     if values_only:
         return values, None
     partials = np.moveaxis(out.imag / CS_H, 1, -1)
     return values, partials
+
+
+_PERTURBATIONS: dict = {}
+
+
+def _perturbation(nk, i, shape):
+    """The complex step of input i among nk perturbed copies: (nk, *shape) complex zeros
+    with i h in copy i (if i < nk).  Memoised (the planner's few shapes); read-only."""
+    key = (nk, i, shape)
+    pert = _PERTURBATIONS.get(key)
+    if pert is None:
+        pert = np.zeros((nk,) + tuple(shape), dtype=complex)
+        if i < nk:
+            pert[i] = 1j * CS_H
+        pert.flags.writeable = False
+        if len(_PERTURBATIONS) < 256:
+            _PERTURBATIONS[key] = pert
+    return pert
 
 
 def _wrap(a):
