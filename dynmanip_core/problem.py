@@ -139,7 +139,9 @@ def _cmin(arrays):
     along axis 0."""
     stack = arrays if isinstance(arrays, np.ndarray) else np.stack(arrays)
     k = np.argmin(stack.real, axis=0)
-    return np.take_along_axis(stack, k[None], axis=0)[0]
+    # stack[k[i...], i...] for every index i... (take_along_axis, without its overhead)
+    flat = stack.reshape(len(stack), -1)
+    return flat[k.ravel(), np.arange(flat.shape[1])].reshape(k.shape)
 
 
 def landing_spin(m, I, r_v, r_w, dpsi):
@@ -900,7 +902,15 @@ class ManipulationProblem:
         # surface's (start, tangent, normal, length) (Surface computes them per access)
         VX = verts[:, 0].reshape(-1, 1, 1, 1)
         VY = verts[:, 1].reshape(-1, 1, 1, 1)
-        surf_data = [(sf.start, sf.tangent, sf.normal, sf.length) for sf in arm.surfaces]
+        # (start, tangent, normal, length) along axis 1 (axis 0: the vertices), each
+        # (n_surfaces, 1, 1, 1)
+        sfs = arm.surfaces
+        SX, SY, STX, STY, SNX, SNY, SLEN = (
+            np.array([f(sf) for sf in sfs], dtype=float).reshape(-1, 1, 1, 1)
+            for f in (lambda sf: sf.start[0], lambda sf: sf.start[1],
+                      lambda sf: sf.tangent[0], lambda sf: sf.tangent[1],
+                      lambda sf: sf.normal[0], lambda sf: sf.normal[1],
+                      lambda sf: sf.length))
         if catch is not None and not catch["flush"]:
             # the settling angles of the pivot on the resting arm, and the pinned vertex
             # there (independent of the design vector); a leading axis over the fractions
@@ -1035,7 +1045,7 @@ class ManipulationProblem:
                 the, dthe, se, vpe, th1e = (th[..., None], dth[..., None], s[..., None],
                                             vp[..., None], th1[..., None])
                 tb = tt - t1e
-                tha = np.where((tt - t1e).real <= 0, the + dthe * tt + 0.5 * se * A * tt ** 2,
+                tha = np.where(tb.real <= 0, the + dthe * tt + 0.5 * se * A * tt ** 2,
                                np.where((tt - tbbe).real <= 0,
                                         th1e + vpe * tb - 0.5 * se * A * tb ** 2, thc))
                 xo = x0[..., None] + vx0[..., None] * tt
@@ -1049,16 +1059,12 @@ class ManipulationProblem:
                 vyw = yo + sp * VX + cp * VY
                 lx = ca * vxw + sa * vyw
                 ly = -sa * vxw + ca * vyw
-                clear = []
-                for start, tang, nrm, length in surf_data:
-                    rel_x, rel_y = lx - start[0], ly - start[1]
-                    along = rel_x * tang[0] + rel_y * tang[1]
-                    height = rel_x * nrm[0] + rel_y * nrm[1]
-                    over = ((along.real >= 0) & (along.real <= length)
-                            & (height.real > -arm.width))
-                    clear.append(np.where(over, height / opts["clearance_scale"],
-                                          1.0 + 0.0 * height))
-                clear = np.stack(clear, 1)
+                # every surface at once (axis 1 after the vertices)
+                rel_x, rel_y = lx[:, None] - SX, ly[:, None] - SY
+                along = rel_x * STX + rel_y * STY
+                height = rel_x * SNX + rel_y * SNY
+                over = (along.real >= 0) & (along.real <= SLEN) & (height.real > -arm.width)
+                clear = np.where(over, height / opts["clearance_scale"], 1.0 + 0.0 * height)
                 clear = clear.reshape((-1,) + clear.shape[2:])
                 clear = np.moveaxis(_cmin(clear), -1, 0)  # lowest vertex: (p - 2, k, 1)
                 return np.concatenate([np.stack(out), clear])
