@@ -138,13 +138,24 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
 
 
 # ------------------------------------------------------------------------------- solving
-def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60):
+def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60,
+                        tol: float | None = None):
     """Phase 1: least-squares on the constraint violations (equality residuals and the
     negative parts of the inequalities), within the bounds.  SQP from a far-off guess can
     stall on inconsistent linearisations; from the restored point it starts near the
-    feasible set.  Returns (z, function evaluations)."""
+    feasible set.
+
+    With ``tol`` None (planner option ``restore_tol``, the default) the least squares runs
+    to its own convergence (xtol, ftol, gtol 1e-12, or ``max_nfev``).  With a ``tol`` it
+    stops as soon as an accepted iterate satisfies every NLP constraint within it (as
+    :func:`nlp_violation` measures it), and a start already within it is returned as it
+    is: SLSQP takes over from there, rather than after a tail of steps that drive the
+    residuals from 1e-6 to 1e-12 (bench/RESULTS.md, "Restoration stopped at the feasible
+    set", for what that saves and what it changes).  Returns (z, function evaluations)."""
     lo, hi = np.array(problem.bounds(), dtype=float).T
     z0 = np.clip(z0, lo, hi)
+    if tol is not None and nlp_violation(problem, z0) <= tol:
+        return z0, 0
     hi = np.where(hi > lo, hi, lo + 1e-12)  # least_squares needs lb < ub (a fixed duration)
     # the start state is where the task is, not something to trade: weigh it heavily
     w_eq = np.concatenate([np.full(b.size, 100.0 if b.name == "initial_state" else 1.0)
@@ -160,8 +171,13 @@ def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60):
         g, Jg = problem.constraint_values(z, "ineq")
         return np.vstack([w_eq[:, None] * Je, Jg * (g < 0)[:, None]])
 
+    def feasible(intermediate_result):  # after each accepted step (its values are cached)
+        if nlp_violation(problem, intermediate_result.x) <= tol:
+            raise StopIteration
+
     res = least_squares(residual, z0, jac=jacobian, bounds=(lo, hi), method="trf",
-                        max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+                        max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                        callback=None if tol is None else feasible)
     return res.x, int(res.nfev)
 
 
@@ -205,7 +221,7 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     iterations = 0
     for _ in range(rounds):
         if restore:
-            z, _ = restore_feasibility(problem, z)
+            z, _ = restore_feasibility(problem, z, tol=opts["restore_tol"])
         watch(z)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

@@ -67,6 +67,10 @@ PLANNER_DEFAULTS = {
     #                        landing instant alone, hence a wide margin)
     "maxiter": 150,
     "ftol": 1e-10,
+    "restore_tol": None,  # stop the feasibility restoration once every NLP row is within
+    #                       this (None: the least squares runs to its own convergence;
+    #                       1e-6, SLSQP's feasible tolerance, saves evaluations but changes
+    #                       plans, and the demo's roll then finds no feasible start)
 }
 
 

@@ -31,7 +31,8 @@ import pytest
 
 from dynmanip_core.config import load_library
 from dynmanip_core.plan import SCHEMA, Plan, plain
-from dynmanip_core.planner import apply_overrides, initial_guesses, plan, verify_plan
+from dynmanip_core.planner import (apply_overrides, initial_guesses, nlp_violation, plan,
+                                   restore_feasibility, verify_plan)
 from dynmanip_core.problem import PLANNER_DEFAULTS, ManipulationProblem, check_options
 from dynmanip_core.recheck import recheck
 
@@ -617,6 +618,31 @@ def test_fixed_duration_plans():
     assert isinstance(p, Plan)
     if p.success:
         assert p.durations["g1"] == pytest.approx(1.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("task,start", [("carry", 3), ("roll", 0)])
+def test_restoration_stops_at_the_feasible_set(task, start):
+    # planner option restore_tol: the least squares stops at the first accepted iterate
+    # within the tolerance, short of its own convergence, and a start already within it
+    # is taken as it is
+    problem = build(task)
+    z0 = initial_guesses(problem)[start][1]
+    z_full, n_full = restore_feasibility(problem, z0)
+    z_tol, n_tol = restore_feasibility(problem, z0, tol=1e-6)
+    assert nlp_violation(problem, z_full) <= 1e-6
+    assert 0 < nlp_violation(problem, z_tol) <= 1e-6
+    assert 0 < n_tol < n_full
+    z_again, n_again = restore_feasibility(problem, z_tol, tol=1e-6)
+    assert n_again == 0 and np.array_equal(z_again, z_tol)
+
+
+def test_plan_with_restoration_stopped_at_the_feasible_set():
+    default = plan(LIB, "carry", n_random=1)
+    stopped = plan(LIB, "carry", n_random=1, options={"restore_tol": 1e-6})
+    assert default.success and stopped.success
+    assert stopped.check["feasible"] and verify_plan(LIB, stopped)["feasible"]
+    assert stopped.solver["evaluations"] < default.solver["evaluations"]
+    assert stopped.mu <= default.mu * 1.001
 
 
 UNREACHABLE = [
