@@ -488,17 +488,14 @@ class ManipulationProblem:
                 B, vals = self._arm_values(knots, T, t)
                 it["phase"][key] = _Phase({"t": t, "u": vals[:3]}, complete)
             it["_arm"][key] = (B, vals, t, dt_dz)
-        # arm state at t = 0 and at T (with derivatives)
-        for name, tt, frac_T in (("start", 0.0, 0.0), ("end", T, 1.0)):
-            dt_dz = (dT_dz * frac_T)[None]
+        # arm state at t = 0 and at T: (values, derivatives), the derivatives None until
+        # first used (:meth:`_derivatives`)
+        it["_ends"] = {}
+        for name, tt in (("start", 0.0), ("end", T)):
             B = self.spline.bases(np.array([tt]), T, (0, 1, 2, 3))
             vals = np.stack([Bk @ knots for Bk in B])
-            dTd = self.spline.duration_derivative(vals, np.array([tt]), T)
-            du = np.zeros((3, self.n))
-            for k in range(3):
-                du[k, : self.K] = B[k][0]
-            du += vals[1:, 0][:, None] * dt_dz + dTd[:, 0][:, None] * dT_dz[None]
-            it[name] = (vals[:3, 0], du)
+            it[name] = (vals[:3, 0], None)
+            it["_ends"][name] = (B, vals, tt)
         self._cache_key, self._cache = cache_key, it
         if jac:
             self._derivatives(it)
@@ -509,6 +506,16 @@ class ManipulationProblem:
         if it["has_jac"]:
             return
         it["has_jac"] = True
+        T, dT_dz = it["T"], it["dT_dz"]
+        for name, frac_T in (("start", 0.0), ("end", 1.0)):
+            B, vals, tt = it["_ends"][name]
+            dt_dz = (dT_dz * frac_T)[None]
+            dTd = self.spline.duration_derivative(vals, np.array([tt]), T)
+            du = np.zeros((3, self.n))
+            for k in range(3):
+                du[k, : self.K] = B[k][0]
+            du += vals[1:, 0][:, None] * dt_dz + dTd[:, 0][:, None] * dT_dz[None]
+            it[name] = (it[name][0], du)
         for key in self.contact_phases:
             ph = it["phase"][key]
             B, vals, t, dt_dz = it["_arm"][key]
@@ -647,9 +654,9 @@ class ManipulationProblem:
         task = self.task
 
         def fun(it):
-            (u, du) = it["start"]
+            (u, du) = it["start"]  # du None for values alone
             vals = np.array([u[0] - task.initial_theta, u[1] - task.initial_dtheta])
-            return vals, du[:2]
+            return vals, None if du is None else du[:2]
         return self._add(Block("initial_state", "eq", 2, "rad, rad/s"), fun)
 
     def add_end_state(self):
@@ -657,12 +664,14 @@ class ManipulationProblem:
 
         def fun_rest(it):
             (u, du) = it["end"]
-            return np.array([u[1], u[2] / 10.0]), np.stack([du[1], du[2] / 10.0])
+            return np.array([u[1], u[2] / 10.0]), \
+                None if du is None else np.stack([du[1], du[2] / 10.0])
         blocks = [self._add(Block("end_at_rest", "eq", 2, "rad/s, 10 rad/s^2"), fun_rest)]
         if lo_hi is not None:
             def fun_end(it):
                 (u, du) = it["end"]
-                return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), np.stack([du[0], -du[0]])
+                return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), \
+                    None if du is None else np.stack([du[0], -du[0]])
             blocks.append(self._add(Block("end_angle", "ineq", 2, "rad"), fun_end))
         return blocks
 
@@ -1149,7 +1158,8 @@ class ManipulationProblem:
 
         def fun_end(it):
             (u, du) = it["end"]
-            return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), np.stack([du[0], -du[0]])
+            return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), \
+                None if du is None else np.stack([du[0], -du[0]])
         return self._add(Block("end_angle", "ineq", 2, "rad"), fun_end)
 
     # ------------------------------------------------------------------ evaluation
