@@ -76,6 +76,10 @@ PLANNER_DEFAULTS = {
     #                          zero angular acceleration)
     "maxiter": 150,
     "ftol": 1e-10,
+    "restore_tol": None,  # stop the feasibility restoration once every NLP row is within
+    #                       this (None: the least squares runs to its own convergence;
+    #                       1e-6, SLSQP's feasible tolerance, saves evaluations but changes
+    #                       plans, and the demo's roll then finds no feasible start)
 }
 
 
@@ -99,19 +103,34 @@ def complex_step(fun, inputs, n_out_axis_first=True, values_only=False):
     """
     k = len(inputs)
     nk = 1 if values_only else k
-    base = [np.asarray(x, dtype=complex) for x in inputs]
     stacked = []
-    for i in range(k):
-        pert = np.zeros((nk,) + base[i].shape, dtype=complex)
-        if i < nk:
-            pert[i] = 1j * CS_H
-        stacked.append(base[i][None] + pert)
+    for i, x in enumerate(inputs):
+        x = np.asarray(x)
+        stacked.append(x[None] + _perturbation(nk, i, x.shape))  # (as a complex sum)
     out = np.asarray(fun(*stacked))  # (m, k, *S)
     values = out[:, 0].real
     if values_only:
         return values, None
     partials = np.moveaxis(out.imag / CS_H, 1, -1)
     return values, partials
+
+
+_PERTURBATIONS: dict = {}
+
+
+def _perturbation(nk, i, shape):
+    """The complex step of input i among nk perturbed copies: (nk, *shape) complex zeros
+    with i h in copy i (if i < nk).  Memoised (the planner's few shapes); read-only."""
+    key = (nk, i, shape)
+    pert = _PERTURBATIONS.get(key)
+    if pert is None:
+        pert = np.zeros((nk,) + tuple(shape), dtype=complex)
+        if i < nk:
+            pert[i] = 1j * CS_H
+        pert.flags.writeable = False
+        if len(_PERTURBATIONS) < 256:
+            _PERTURBATIONS[key] = pert
+    return pert
 
 
 def _wrap(a):
@@ -133,7 +152,9 @@ def _cmin(arrays):
     along axis 0."""
     stack = arrays if isinstance(arrays, np.ndarray) else np.stack(arrays)
     k = np.argmin(stack.real, axis=0)
-    return np.take_along_axis(stack, k[None], axis=0)[0]
+    # stack[k[i...], i...] for every index i... (take_along_axis, without its overhead)
+    flat = stack.reshape(len(stack), -1)
+    return flat[k.ravel(), np.arange(flat.shape[1])].reshape(k.shape)
 
 
 def landing_spin(m, I, r_v, r_w, dpsi):
@@ -477,17 +498,14 @@ class ManipulationProblem:
                 B, vals = self._arm_values(knots, T, t)
                 it["phase"][key] = _Phase({"t": t, "u": vals[:3]}, complete)
             it["_arm"][key] = (B, vals, t, dt_dz)
-        # arm state at t = 0 and at T (with derivatives)
-        for name, tt, frac_T in (("start", 0.0, 0.0), ("end", T, 1.0)):
-            dt_dz = (dT_dz * frac_T)[None]
+        # arm state at t = 0 and at T: (values, derivatives), the derivatives None until
+        # first used (:meth:`_derivatives`)
+        it["_ends"] = {}
+        for name, tt in (("start", 0.0), ("end", T)):
             B = self.spline.bases(np.array([tt]), T, (0, 1, 2, 3))
             vals = np.stack([Bk @ knots for Bk in B])
-            dTd = self.spline.duration_derivative(vals, np.array([tt]), T)
-            du = np.zeros((3, self.n))
-            for k in range(3):
-                du[k, : self.K] = B[k][0]
-            du += vals[1:, 0][:, None] * dt_dz + dTd[:, 0][:, None] * dT_dz[None]
-            it[name] = (vals[:3, 0], du)
+            it[name] = (vals[:3, 0], None)
+            it["_ends"][name] = (B, vals, tt)
         self._cache_key, self._cache = cache_key, it
         if jac:
             self._derivatives(it)
@@ -498,6 +516,16 @@ class ManipulationProblem:
         if it["has_jac"]:
             return
         it["has_jac"] = True
+        T, dT_dz = it["T"], it["dT_dz"]
+        for name, frac_T in (("start", 0.0), ("end", 1.0)):
+            B, vals, tt = it["_ends"][name]
+            dt_dz = (dT_dz * frac_T)[None]
+            dTd = self.spline.duration_derivative(vals, np.array([tt]), T)
+            du = np.zeros((3, self.n))
+            for k in range(3):
+                du[k, : self.K] = B[k][0]
+            du += vals[1:, 0][:, None] * dt_dz + dTd[:, 0][:, None] * dT_dz[None]
+            it[name] = (it[name][0], du)
         for key in self.contact_phases:
             ph = it["phase"][key]
             B, vals, t, dt_dz = it["_arm"][key]
@@ -527,10 +555,11 @@ class ManipulationProblem:
         return J
 
     # per-sample mechanics, complex-safe -------------------------------------------------
-    def _obstacle_terms(self, th, VL):
-        """Scaled heights of the object's vertices (link-frame coordinates VL, a list of
-        (x, y) pairs) above every task obstacle they are over; 1 where not over one."""
-        out, terms = [], []
+    def _obstacle_terms(self, th, vx, vy):
+        """Scaled heights of the object's vertices above every task obstacle they are over;
+        1 where not over one.  vx, vy: the vertices' link-frame coordinates, every vertex
+        along a leading axis (each vertex's the shape of th)."""
+        out = []
         ct, st = np.cos(th), np.sin(th)
         scale = self.opts["clearance_scale"]
         for ob in self.task.obstacles:
@@ -538,15 +567,20 @@ class ManipulationProblem:
             L = float(np.hypot(*(b - a)))
             tx, ty = (b - a) / L
             nx, ny = -ty, tx
-            for vx, vy in VL:
-                wx, wy = ct * vx - st * vy - a[0], st * vx + ct * vy - a[1]
-                along = wx * tx + wy * ty
-                height = wx * nx + wy * ny
-                over = (along.real >= 0) & (along.real <= L) & (height.real > -ob.thickness)
-                terms.append(np.where(over, height / scale, 1.0 + 0.0 * height))
-            out.append(_cmin(terms))  # the lowest vertex over this obstacle
-            terms = []
+            wx, wy = ct * vx - st * vy - a[0], st * vx + ct * vy - a[1]
+            along = wx * tx + wy * ty
+            height = wx * nx + wy * ny
+            over = (along.real >= 0) & (along.real <= L) & (height.real > -ob.thickness)
+            out.append(_cmin(np.where(over, height / scale, 1.0 + 0.0 * height)))  # the
+            # lowest vertex over this obstacle
         return out
+
+    @staticmethod
+    def _vertices_along(VLX, VLY, th):
+        """Fixed link-frame vertices (nv,) as arrays (nv, *th.shape) of th's type: x + 0 th."""
+        zero = 0.0 * th
+        ax = (slice(None),) + (None,) * np.ndim(th)
+        return VLX[ax] + zero, VLY[ax] + zero
 
     def _grasp_sample(self, g):
         obj, arm, opts = self.obj, self.arm, self.opts
@@ -559,6 +593,8 @@ class ManipulationProblem:
         cp, sp = np.cos(g["phi_L"]), np.sin(g["phi_L"])
         VL = [(c[0] + cp * v[0] - sp * v[1], c[1] + sp * v[0] + cp * v[1])
               for v in obj.vertices]
+        VLX = np.array([x for x, _ in VL])
+        VLY = np.array([y for _, y in VL])
 
         def fun(th, dth, ddth, mu):
             mu = mu * (1.0 - self.opts["friction_reserve"])
@@ -577,8 +613,7 @@ class ManipulationProblem:
                              (mu * Fn + Ft) / mg,
                              (tau_lim - tau) / arm.motor.peak_torque,
                              (tau_lim + tau) / arm.motor.peak_torque]
-                            + (self._obstacle_terms(th, [(x + 0.0 * th, y + 0.0 * th)
-                                                         for x, y in VL])
+                            + (self._obstacle_terms(th, *self._vertices_along(VLX, VLY, th))
                                if self.task.obstacles else []))
         return fun
 
@@ -610,15 +645,18 @@ class ManipulationProblem:
             cx, cy = P[0] - rx, P[1] - ry
             tau = (arm.inertia * ddth + arm.motor.viscous * dth + (cx * Fy - cy * Fx)
                    + m * rho ** 2 * alpha)
-            if self.task.obstacles:
-                VL = [(cx + cb * vk[0] - sb * vk[1], cy + sb * vk[0] + cb * vk[1])
-                      for vk in obj.vertices]
+            if self.task.obstacles:  # the vertices in link axes, along a leading axis
+                ax = (slice(None),) + (None,) * np.ndim(th)
+                VX, VY = obj.vertices[:, 0][ax], obj.vertices[:, 1][ax]
+                VLX = cx + cb * VX - sb * VY
+                VLY = cy + sb * VX + cb * VY
             e = opts["cone_margin"]
             return np.stack([(mu * Fn - Ft) / mg - e, (mu * Fn + Ft) / mg - e,
                              (tau_lim - tau) / arm.motor.peak_torque,
                              (tau_lim + tau) / arm.motor.peak_torque,
                              psi - lo, hi - psi]
-                            + (self._obstacle_terms(th, VL) if self.task.obstacles else []))
+                            + (self._obstacle_terms(th, VLX, VLY) if self.task.obstacles
+                               else []))
         return fun
 
     # ------------------------------------------------------------------ add_* blocks
@@ -626,9 +664,9 @@ class ManipulationProblem:
         task = self.task
 
         def fun(it):
-            (u, du) = it["start"]
+            (u, du) = it["start"]  # du None for values alone
             vals = np.array([u[0] - task.initial_theta, u[1] - task.initial_dtheta])
-            return vals, du[:2]
+            return vals, None if du is None else du[:2]
         return self._add(Block("initial_state", "eq", 2, "rad, rad/s"), fun)
 
     def add_end_state(self):
@@ -636,12 +674,14 @@ class ManipulationProblem:
 
         def fun_rest(it):
             (u, du) = it["end"]
-            return np.array([u[1], u[2] / 10.0]), np.stack([du[1], du[2] / 10.0])
+            return np.array([u[1], u[2] / 10.0]), \
+                None if du is None else np.stack([du[1], du[2] / 10.0])
         blocks = [self._add(Block("end_at_rest", "eq", 2, "rad/s, 10 rad/s^2"), fun_rest)]
         if lo_hi is not None:
             def fun_end(it):
                 (u, du) = it["end"]
-                return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), np.stack([du[0], -du[0]])
+                return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), \
+                    None if du is None else np.stack([du[0], -du[0]])
             blocks.append(self._add(Block("end_angle", "ineq", 2, "rad"), fun_end))
         return blocks
 
@@ -949,7 +989,15 @@ class ManipulationProblem:
         # surface's (start, tangent, normal, length) (Surface computes them per access)
         VX = verts[:, 0].reshape(-1, 1, 1, 1)
         VY = verts[:, 1].reshape(-1, 1, 1, 1)
-        surf_data = [(sf.start, sf.tangent, sf.normal, sf.length) for sf in arm.surfaces]
+        # (start, tangent, normal, length) along axis 1 (axis 0: the vertices), each
+        # (n_surfaces, 1, 1, 1)
+        sfs = arm.surfaces
+        SX, SY, STX, STY, SNX, SNY, SLEN = (
+            np.array([f(sf) for sf in sfs], dtype=float).reshape(-1, 1, 1, 1)
+            for f in (lambda sf: sf.start[0], lambda sf: sf.start[1],
+                      lambda sf: sf.tangent[0], lambda sf: sf.tangent[1],
+                      lambda sf: sf.normal[0], lambda sf: sf.normal[1],
+                      lambda sf: sf.length))
         if catch is not None and not catch["flush"]:
             # the settling angles of the pivot on the resting arm, and the pinned vertex
             # there (independent of the design vector); a leading axis over the fractions
@@ -1084,7 +1132,7 @@ class ManipulationProblem:
                 the, dthe, se, vpe, th1e = (th[..., None], dth[..., None], s[..., None],
                                             vp[..., None], th1[..., None])
                 tb = tt - t1e
-                tha = np.where((tt - t1e).real <= 0, the + dthe * tt + 0.5 * se * A * tt ** 2,
+                tha = np.where(tb.real <= 0, the + dthe * tt + 0.5 * se * A * tt ** 2,
                                np.where((tt - tbbe).real <= 0,
                                         th1e + vpe * tb - 0.5 * se * A * tb ** 2, thc))
                 xo = x0[..., None] + vx0[..., None] * tt
@@ -1098,16 +1146,12 @@ class ManipulationProblem:
                 vyw = yo + sp * VX + cp * VY
                 lx = ca * vxw + sa * vyw
                 ly = -sa * vxw + ca * vyw
-                clear = []
-                for start, tang, nrm, length in surf_data:
-                    rel_x, rel_y = lx - start[0], ly - start[1]
-                    along = rel_x * tang[0] + rel_y * tang[1]
-                    height = rel_x * nrm[0] + rel_y * nrm[1]
-                    over = ((along.real >= 0) & (along.real <= length)
-                            & (height.real > -arm.width))
-                    clear.append(np.where(over, height / opts["clearance_scale"],
-                                          1.0 + 0.0 * height))
-                clear = np.stack(clear, 1)
+                # every surface at once (axis 1 after the vertices)
+                rel_x, rel_y = lx[:, None] - SX, ly[:, None] - SY
+                along = rel_x * STX + rel_y * STY
+                height = rel_x * SNX + rel_y * SNY
+                over = (along.real >= 0) & (along.real <= SLEN) & (height.real > -arm.width)
+                clear = np.where(over, height / opts["clearance_scale"], 1.0 + 0.0 * height)
                 clear = clear.reshape((-1,) + clear.shape[2:])
                 clear = np.moveaxis(_cmin(clear), -1, 0)  # lowest vertex: (p - 2, k, 1)
                 return np.concatenate([np.stack(out), clear])
@@ -1188,7 +1232,8 @@ class ManipulationProblem:
 
         def fun_end(it):
             (u, du) = it["end"]
-            return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), np.stack([du[0], -du[0]])
+            return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), \
+                None if du is None else np.stack([du[0], -du[0]])
         return self._add(Block("end_angle", "ineq", 2, "rad"), fun_end)
 
     # ------------------------------------------------------------------ evaluation
