@@ -38,6 +38,7 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(110 + os.getpid() % 100))
 from dynmanip_core import planner  # noqa: E402
 from dynmanip_ros.bringup import Bringup  # noqa: E402
 from dynmanip_ros.client import SuiteClient  # noqa: E402
+from results_file import write_section  # noqa: E402  (bench/, beside this script)
 
 BEGIN, END = "<!-- bringup-planning:begin -->", "<!-- bringup-planning:end -->"
 HEADING = "## Planning inside the bring-up (bench/bench_bringup_planning.py)"
@@ -101,17 +102,6 @@ def report(rows, args):
     return "\n".join(lines) + "\n"
 
 
-def write_section(path, body):
-    path = Path(path)
-    text = path.read_text() if path.exists() else ""
-    block = f"{BEGIN}\n{body}{END}"
-    if BEGIN in text and END in text:
-        text = text[:text.index(BEGIN)] + block + text[text.index(END) + len(END):]
-    else:
-        text = text.rstrip("\n") + f"\n\n{HEADING}\n\n{block}\n"
-    path.write_text(text)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tasks", nargs="+", default=["snatch", "rolling_throw"])
@@ -135,7 +125,7 @@ def main(argv=None):
     text = report(rows, args)
     print(text)
     if args.write:
-        write_section(args.write, text)
+        write_section(args.write, BEGIN, END, HEADING, text)
     return 0
 
 

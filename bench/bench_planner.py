@@ -51,6 +51,7 @@ import scipy
 from dynmanip_core.config import load_library
 from dynmanip_core.planner import apply_overrides, plan, plan_task
 from dynmanip_core.problem import ManipulationProblem
+from results_file import write_section  # bench/, beside this script
 
 REPO = Path(__file__).resolve().parent.parent
 BEGIN, END = "<!-- planner:begin -->", "<!-- planner:end -->"
@@ -502,20 +503,6 @@ def report(info, args, results, scaling, tasks, blas=None) -> str:
     return "\n".join(out).rstrip() + "\n"
 
 
-def write_section(path: Path, body: str) -> None:
-    """Replace the planner section of ``path`` (between the markers), keeping the rest."""
-    block = f"{BEGIN}\n{body}{END}"
-    text = path.read_text() if path.exists() else "# Benchmark results\n"
-    if BEGIN in text and END in text:
-        a = text.index(BEGIN)
-        b = text.index(END) + len(END)
-        text = text[:a] + block + text[b:]
-    else:
-        text = text.rstrip() + f"\n\n{HEADING}\n\n{block}\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
-
-
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -596,7 +583,7 @@ def main(argv=None) -> int:
         log(f"wrote the raw figures to {args.json}")
     print(body)
     if args.write:
-        write_section(Path(args.write), body)
+        write_section(Path(args.write), BEGIN, END, HEADING, body)
         log(f"wrote the planner section of {args.write}")
     return 0
 

@@ -50,8 +50,10 @@ from dynmanip_core.motor import inverse_dynamics  # noqa: E402
 from dynmanip_core.plan import ArmTrajectory, Plan  # noqa: E402
 from dynmanip_ros.bringup import Bringup  # noqa: E402
 from dynmanip_ros.client import SuiteClient  # noqa: E402
+from results_file import write_section  # noqa: E402  (bench/, beside this script)
 
 BEGIN, END = "<!-- streaming:begin -->", "<!-- streaming:end -->"
+HEADING = "## Streaming and tracking (bench/bench_streaming.py)"
 TRUE_OFF = {"inertia_scale": 1.1, "viscous_scale": 1.1, "coulomb_scale": 1.1,
             "torque_lag_scale": 1.1}
 
@@ -170,7 +172,7 @@ def bench_tracking(library, plan, repeat):
 
 
 def report(stream_rows, tracking, args, plan_mu):
-    lines = [BEGIN]
+    lines = []
     lines.append("Command: `python bench/bench_streaming.py " + " ".join(sys.argv[1:]) + "`.  "
                  f"Measured {datetime.date.today().isoformat()} on {platform.node()} "
                  f"({os.cpu_count()} CPUs, Python {platform.python_version()}, load average "
@@ -213,19 +215,7 @@ def report(stream_rows, tracking, args, plan_mu):
                   f"| PD alone | {pd['rms'] * 1e3:.3f} mrad | {pd['peak'] * 1e3:.3f} mrad |",
                   "", f"RMS ratio PD alone / feed-forward: **{pd['rms'] / ff['rms']:.1f}** "
                   "(target: at least 10).", ""]
-    lines.append(END)
     return "\n".join(lines)
-
-
-def write_section(path, text):
-    path = Path(path)
-    old = path.read_text() if path.exists() else "# Benchmark results\n"
-    if BEGIN in old and END in old:
-        new = old[:old.index(BEGIN)] + text + old[old.index(END) + len(END):]
-    else:
-        new = (old.rstrip() + "\n\n## Streaming and tracking (bench/bench_streaming.py)\n\n"
-               + text + "\n")
-    path.write_text(new)
 
 
 def main(argv=None):
@@ -255,7 +245,7 @@ def main(argv=None):
     text = report(stream_rows, tracking, args, mu)
     print(text)
     if args.write:
-        write_section(args.write, text)
+        write_section(args.write, BEGIN, END, HEADING, text)
     return 0
 
 
