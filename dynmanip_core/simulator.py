@@ -1318,8 +1318,11 @@ def _motion_function(motion):
                      f"plan.ArmTrajectory, got {type(motion).__name__}")
 
 
+BREAK_MIN = 1e-8  # s: a break closer than this to a step's ends does not split the step
+
+
 def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dtheta0=None,
-             world_surfaces=(), t0=0.0, **kw) -> SimResult:
+             world_surfaces=(), t0=0.0, breaks=None, **kw) -> SimResult:
     """Simulate the object from ``t0`` to ``t_end`` while the arm follows ``motion``.
 
     Args:
@@ -1329,11 +1332,20 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
             :class:`~dynmanip_core.plan.ArmTrajectory`.
         t_end: end time, s; dt: step, s (the result is sampled every step).
         theta0, dtheta0: initial arm state (default: the motion at t0).
+        breaks: times (s) at which the motion's acceleration may change abruptly or its
+            constant pieces meet; default: none, or for an
+            :class:`~dynmanip_core.plan.ArmTrajectory` its sample times.
         **kw: further :class:`ObjectSimulator` arguments (``max_substep``, ``ds0``, options).
 
     Each step starts from the motion's (theta, dtheta) and holds the mean acceleration of the
     step, (dtheta(t + dt) - dtheta(t)) / dt, so the arm's velocity is continuous across
-    steps and the acceleration of a constant-acceleration motion is exact.
+    steps and the acceleration of a constant-acceleration motion is exact.  A step with
+    breaks inside it is advanced piece by piece between them, each piece with its own mean
+    acceleration (the result is still sampled every ``dt``, with the step's mean
+    acceleration and load torque): an event caused by the arm's acceleration (a release at a
+    braking step, a contact force reaching zero) is then located between the grid points,
+    not at the start of the step that contains it.  A sampled trajectory's velocity is linear
+    between its samples, so with its sample times as breaks the arm follows it exactly.
     """
     f = _motion_function(motion)
     dt = float(dt)
@@ -1360,6 +1372,11 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
         modes.append(sim.mode)
         surfaces.append(sim.surface)
 
+    if breaks is None and isinstance(motion, ArmTrajectory):
+        breaks = motion.t
+    brk = np.unique(np.asarray([] if breaks is None else breaks, dtype=float).ravel())
+    if not np.all(np.isfinite(brk)):
+        raise ValueError("breaks must be finite times (s)")
     t = t0
     for i in range(n):
         h = min(dt, t_end - t) if i == n - 1 else dt
@@ -1368,7 +1385,19 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
         a = (dth_e - dth_i) / h
         if i == 0:
             record(0, th_i, dth_i, a)
-        sim.step(h, th_i, dth_i, a)
+        lo, hi = np.searchsorted(brk, [t + BREAK_MIN, t + h - BREAK_MIN])
+        if hi <= lo:
+            sim.step(h, th_i, dth_i, a)
+        else:  # piece by piece between the breaks inside the step
+            cuts = [t, *brk[lo:hi].tolist(), t + h]
+            th_a, dth_a, torque = th_i, dth_i, 0.0
+            for k in range(len(cuts) - 1):
+                hk = cuts[k + 1] - cuts[k]
+                th_b, dth_b, _ = (th_e, dth_e, None) if k == len(cuts) - 2 else f(cuts[k + 1])
+                sim.step(hk, th_a, dth_a, (dth_b - dth_a) / hk)
+                torque += sim.load_torque * hk
+                th_a, dth_a = th_b, dth_b
+            sim.load_torque = torque / h
         t = t0 + (i + 1) * dt if i < n - 1 else t_end
         record(i + 1, sim._arm[0], sim._arm[1], a)
     return SimResult(t=rec["t"], x=rec["x"], y=rec["y"], phi=rec["phi"], dx=rec["dx"],
@@ -1492,7 +1521,9 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
     snatched object starts on) and those of ``library.world``, if it has any.
     ``arm_offset``, a callable t -> (dtheta, d dtheta/dt, d2 dtheta/dt2) in rad, rad/s,
     rad/s^2, is added to the planned arm motion while it runs (a tracking error; see
-    :mod:`dynmanip_core.robustness`); it should vanish at the plan's ends.
+    :mod:`dynmanip_core.robustness`); it should vanish at the plan's ends.  The replay steps
+    the simulator every ``dt`` and, inside a step, at the trajectory's sample times
+    (:func:`simulate`'s ``breaks``).
     """
     if plan.arm is None:
         raise ValueError(f"plan {plan.task!r} has no arm trajectory (planning failed: "
@@ -1528,8 +1559,10 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
             return float(th) + d0, float(dth) + d1, float(ddth) + d2
         return float(th), float(dth), float(ddth)
 
+    # the trajectory's samples as breaks: its velocity is linear between them, so the replay
+    # follows it exactly and locates a release at its braking step within the grid's step
     res = simulate(library.arm, obj, mu_true, task.contact, motion, t_last + settle, dt=dt,
-                   t0=t0, world_surfaces=world_surfaces, **kw)
+                   t0=t0, world_surfaces=world_surfaces, breaks=traj.t, **kw)
     x, y, phi = res.final_pose
     gx, gy, gphi = map(float, pose)
     pos_err = float(math.hypot(x - gx, y - gy))

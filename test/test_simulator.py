@@ -219,6 +219,49 @@ def test_hard_brake_releases_a_throw_with_the_link_velocity():
     assert np.allclose([res.x[-1], res.y[-1], res.dx[-1], res.dy[-1]], [*x, *v], atol=1e-9)
 
 
+def test_breaks_locate_a_release_between_the_grid_points():
+    """The hard brake of the test above at T = 0.3004 s, between the 1 ms grid points: a step
+    holds its mean acceleration, so without breaks the step that contains the brake already
+    brakes on average (0.4 x 6 - 0.6 x 60 rad/s^2) and the block is released at its start,
+    0.4 ms early, and 20 ms later it flies 4.8 mm/s off (how plans were replayed before).  With the brake
+    time as a break (or an ArmTrajectory, whose sample times are its breaks by default) the
+    step is advanced in two pieces and the release is at T, with the link's velocity
+    (flight.grasp_release_state) to 1e-9."""
+    obj = box(0.038, 0.025)
+    contact = on_top(obj, 0.45)
+    A, T = 6.0, 0.3004
+
+    def motion(t):
+        if t < T:
+            return 0.5 * A * t * t, A * t, A
+        d = t - T
+        return 0.5 * A * T * T + A * T * d - 30.0 * d * d, A * T - 60.0 * d, -60.0
+    g = C.edge_contact(obj, ARM.surface("top"), 0, contact.s)
+    x0, v0, phi0, w0 = F.grasp_release_state(0.5 * A * T * T, A * T, g["c_L"], g["phi_L"])
+    x, v, phi, _ = F.flight_state(x0, v0, phi0, w0, 0.32 - T)
+    on_grid = simulate(ARM, obj, 1.0, contact, motion, 0.32, dt=1e-3)
+    assert first(on_grid.events, "flight").t == pytest.approx(0.300, abs=1e-9)
+    assert not np.allclose([on_grid.dx[-1], on_grid.dy[-1]], v, atol=1e-3)
+    res = simulate(ARM, obj, 1.0, contact, motion, 0.32, dt=1e-3, breaks=[T])
+    ev = first(res.events, "flight")
+    assert ev.t == pytest.approx(T, abs=1e-9) and res.events[0] is ev
+    assert np.allclose([res.x[-1], res.y[-1], res.dx[-1], res.dy[-1]], [*x, *v], atol=1e-9)
+    assert len(res.t) == 321 and res.t[-1] == pytest.approx(0.32)
+    # the same motion sampled as a plan does (a 1 ms grid of its own, the brake sampled on
+    # both sides 1e-6 s apart): its sample times split the simulator's steps
+    ts = np.union1d(np.union1d(np.arange(0.0, T, 1e-3) + 2e-4, [0.0, T, T + 1e-6]),
+                    np.arange(T + 1e-3, 0.32, 1e-3))
+    ts = ts[np.concatenate([[True], np.diff(ts) > 5e-7])]
+    ts[-1] = 0.32
+    m = np.array([motion(t) if t != T else (*motion(T - 1e-12)[:2], A) for t in ts])
+    traj = ArmTrajectory(ts, m[:, 0], m[:, 1], m[:, 2], np.zeros(len(ts)), ["g1"] * len(ts))
+    res = simulate(ARM, obj, 1.0, contact, traj, 0.32, dt=1e-3)
+    assert first(res.events, "flight").t == pytest.approx(T, abs=1e-6)
+    assert np.allclose([res.dx[-1], res.dy[-1]], v, atol=1e-5)
+    with pytest.raises(ValueError, match="breaks must be finite"):
+        simulate(ARM, obj, 1.0, contact, motion, 0.32, breaks=[float("nan")])
+
+
 # --------------------------------------------------------------------------- flight
 @pytest.mark.parametrize("omega", [0.0, 2.0])
 def test_flight_lands_where_the_parabola_says(omega):
