@@ -180,9 +180,11 @@ class FreeState:
 # small scalar helpers (the inner loop runs on Python floats, not numpy)
 
 def _arm_at(arm0, tau):
-    """Arm state (theta, dtheta, ddtheta) a time tau into a constant-acceleration step."""
-    th0, dth0, a = arm0
-    return th0 + dth0 * tau + 0.5 * a * tau * tau, dth0 + a * tau, a
+    """Arm state (theta, dtheta, ddtheta) a time tau into a step of arm0 = (theta, dtheta,
+    ddtheta, jerk): the acceleration ddtheta + jerk tau."""
+    th0, dth0, a, j = arm0
+    return (th0 + dth0 * tau + tau * tau * (0.5 * a + j * tau / 6.0),
+            dth0 + tau * (a + 0.5 * j * tau), a + j * tau)
 
 
 def _rot(a, x, y):
@@ -1007,9 +1009,7 @@ class ObjectSimulator:
         """Guard values (n_guards, len(taus)) of the closed-form modes (grasp, flight) at the
         step times ``taus``, in the order of :meth:`_guards`, and the load torque there (None
         in flight).  The same formulas as the scalar code, on arrays."""
-        th0, dth0, a = arm0
-        th = th0 + dth0 * taus + 0.5 * a * taus * taus
-        dth = dth0 + a * taus
+        th, dth, a = _arm_at(arm0, taus)
         ct, st = np.cos(th), np.sin(th)
         rows, torque = [], None
         win = self.opts["penetration_window"]
@@ -1108,17 +1108,18 @@ class ObjectSimulator:
                                       h_start=h_start)
         return None, []
 
-    def step(self, dt, theta, dtheta, ddtheta) -> list:
-        """Advance the object by dt (s) while the arm moves from (theta, dtheta) with constant
-        ddtheta.  Returns the events of this step (also appended to :attr:`events`)."""
+    def step(self, dt, theta, dtheta, ddtheta, jerk=0.0) -> list:
+        """Advance the object by dt (s) while the arm moves from (theta, dtheta) with the
+        acceleration ddtheta + jerk tau (constant by default) a time tau into the step.
+        Returns the events of this step (also appended to :attr:`events`)."""
         dt = float(dt)
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        arm0 = (float(theta), float(dtheta), float(ddtheta))
+        arm0 = (float(theta), float(dtheta), float(ddtheta), float(jerk))
         if not all(math.isfinite(v) for v in arm0):
             raise ValueError(f"arm state must be finite, got {arm0!r}")
         self._step_events = []
-        self._arm = arm0
+        self._arm = arm0[:3]
         self._t_step0 = self.t
         self._resolve()  # the new acceleration may change the mode (e.g. a braking release)
         tau, torque, stalls = 0.0, 0.0, 0
@@ -1339,13 +1340,16 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
 
     Each step starts from the motion's (theta, dtheta) and holds the mean acceleration of the
     step, (dtheta(t + dt) - dtheta(t)) / dt, so the arm's velocity is continuous across
-    steps and the acceleration of a constant-acceleration motion is exact.  A step with
-    breaks inside it is advanced piece by piece between them, each piece with its own mean
-    acceleration (the result is still sampled every ``dt``, with the step's mean
-    acceleration and load torque): an event caused by the arm's acceleration (a release at a
-    braking step, a contact force reaching zero) is then located between the grid points,
-    not at the start of the step that contains it.  A sampled trajectory's velocity is linear
-    between its samples, so with its sample times as breaks the arm follows it exactly.
+    steps and the acceleration of a constant-acceleration motion is exact.  Given breaks,
+    the motion's acceleration is taken to be continuous between them: a step is advanced
+    piece by piece between the breaks inside it, each piece with the piece's mean
+    acceleration and the slope of the motion's ddtheta across it (a linear acceleration; the
+    result is still sampled every ``dt``, with the step's mean acceleration and load torque).
+    An event caused by the arm's acceleration (a release at a braking step, a contact force
+    reaching zero) is then located between the grid points, not at the start of the step that
+    contains it, and a force that reaches zero with the arm's acceleration changing smoothly
+    does not jump back at a grid point.  A sampled trajectory's velocity is linear between its
+    samples, so with its sample times as breaks the arm keeps to its velocity exactly.
     """
     f = _motion_function(motion)
     dt = float(dt)
@@ -1385,16 +1389,22 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
         a = (dth_e - dth_i) / h
         if i == 0:
             record(0, th_i, dth_i, a)
-        lo, hi = np.searchsorted(brk, [t + BREAK_MIN, t + h - BREAK_MIN])
-        if hi <= lo:
+        if not brk.size:
             sim.step(h, th_i, dth_i, a)
         else:  # piece by piece between the breaks inside the step
+            lo, hi = np.searchsorted(brk, [t + BREAK_MIN, t + h - BREAK_MIN])
             cuts = [t, *brk[lo:hi].tolist(), t + h]
             th_a, dth_a, torque = th_i, dth_i, 0.0
             for k in range(len(cuts) - 1):
-                hk = cuts[k + 1] - cuts[k]
-                th_b, dth_b, _ = (th_e, dth_e, None) if k == len(cuts) - 2 else f(cuts[k + 1])
-                sim.step(hk, th_a, dth_a, (dth_b - dth_a) / hk)
+                ta, tb = cuts[k], cuts[k + 1]
+                hk = tb - ta
+                th_b, dth_b, _ = (th_e, dth_e, None) if k == len(cuts) - 2 else f(tb)
+                # the acceleration is continuous between breaks: linear through the
+                # motion's own just inside the piece's ends, with the piece's mean
+                eps = min(BREAK_MIN, 0.25 * hk)
+                jerk = (f(tb - eps)[2] - f(ta + eps)[2]) / (hk - 2 * eps)
+                mean = (dth_b - dth_a) / hk
+                sim.step(hk, th_a, dth_a, mean - 0.5 * jerk * hk, jerk)
                 torque += sim.load_torque * hk
                 th_a, dth_a = th_b, dth_b
             sim.load_torque = torque / h
