@@ -1400,10 +1400,14 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
                 hk = tb - ta
                 th_b, dth_b, _ = (th_e, dth_e, None) if k == len(cuts) - 2 else f(tb)
                 # the acceleration is continuous between breaks: linear through the
-                # motion's own just inside the piece's ends, with the piece's mean
+                # motion's own just inside the piece's ends, with the piece's mean; held
+                # constant where those do not average to the mean (a step in acceleration
+                # the breaks miss, as at a sequence's joints)
                 eps = min(BREAK_MIN, 0.25 * hk)
-                jerk = (f(tb - eps)[2] - f(ta + eps)[2]) / (hk - 2 * eps)
+                a0, a1 = f(ta + eps)[2], f(tb - eps)[2]
                 mean = (dth_b - dth_a) / hk
+                smooth = abs(0.5 * (a0 + a1) - mean) <= 0.05 * abs(a1 - a0) + 1e-6
+                jerk = (a1 - a0) / (hk - 2 * eps) if smooth else 0.0
                 sim.step(hk, th_a, dth_a, mean - 0.5 * jerk * hk, jerk)
                 torque += sim.load_torque * hk
                 th_a, dth_a = th_b, dth_b

@@ -92,15 +92,10 @@ def test_rolling_throw_mu_near_the_geometric_bound(library):
 # Whichever demo test runs first plans the whole sequence (snatch, throw, roll, rolling
 # throw: about 3 to 6 minutes on a loaded 2-core machine), more than the default limit.
 DEMO_TIME = pytest.mark.timeout(1200)
-DEMO_REPLAY = pytest.mark.xfail(
-    strict=True, reason="known: the demo's roll now lands and settles (README), but the "
-    "block comes out of the throw's catch 1.5 mm further along the top face than planned "
-    "and reaches the rolling throw there; its roll then starts 7 ms late, the "
-    "cube lands on a corner, flies off it and ends on the wrong face, 206 mm off")
 
 
 @pytest.mark.parametrize("name", ["snatch", "throw", "roll", "rolling_throw",
-                                  pytest.param("demo", marks=[DEMO_TIME, DEMO_REPLAY])])
+                                  pytest.param("demo", marks=DEMO_TIME)])
 def test_replay_reaches_goal_with_mu_5_percent_above(library, name):
     p = planned(library, name)
     assert p.success, p.message

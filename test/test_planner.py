@@ -276,11 +276,15 @@ ROLL_ROWS = {"roll_exact_onset": True, "roll_min_rate": 1.5, "roll_rate_ramp": 0
 
 
 def test_demo_roll_has_the_roll_rows():
-    # the demo's roll asks for them in its config (`planner:`); the paper's tasks do not
+    # the demo's roll asks for them in its config (`planner:`), the paper's rolling throw for
+    # the exact onset alone; the other paper tasks for neither
     assert dict(LIB.tasks["demo_roll"].planner) == ROLL_ROWS
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
-    for t in ("snatch", "throw", "roll", "rolling_throw"):
+    assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True}
+    names = {b.name for b in build("rolling_throw").blocks}
+    assert "roll_onset" in names and "roll_min_rate" not in names
+    for t in ("snatch", "throw", "roll"):
         assert not {"roll_onset", "roll_min_rate"} & {b.name for b in build(t).blocks}, t
 
 
