@@ -180,9 +180,11 @@ class FreeState:
 # small scalar helpers (the inner loop runs on Python floats, not numpy)
 
 def _arm_at(arm0, tau):
-    """Arm state (theta, dtheta, ddtheta) a time tau into a constant-acceleration step."""
-    th0, dth0, a = arm0
-    return th0 + dth0 * tau + 0.5 * a * tau * tau, dth0 + a * tau, a
+    """Arm state (theta, dtheta, ddtheta) a time tau into a step of arm0 = (theta, dtheta,
+    ddtheta, jerk): the acceleration ddtheta + jerk tau."""
+    th0, dth0, a, j = arm0
+    return (th0 + dth0 * tau + tau * tau * (0.5 * a + j * tau / 6.0),
+            dth0 + tau * (a + 0.5 * j * tau), a + j * tau)
 
 
 def _rot(a, x, y):
@@ -1007,9 +1009,7 @@ class ObjectSimulator:
         """Guard values (n_guards, len(taus)) of the closed-form modes (grasp, flight) at the
         step times ``taus``, in the order of :meth:`_guards`, and the load torque there (None
         in flight).  The same formulas as the scalar code, on arrays."""
-        th0, dth0, a = arm0
-        th = th0 + dth0 * taus + 0.5 * a * taus * taus
-        dth = dth0 + a * taus
+        th, dth, a = _arm_at(arm0, taus)
         ct, st = np.cos(th), np.sin(th)
         rows, torque = [], None
         win = self.opts["penetration_window"]
@@ -1108,17 +1108,18 @@ class ObjectSimulator:
                                       h_start=h_start)
         return None, []
 
-    def step(self, dt, theta, dtheta, ddtheta) -> list:
-        """Advance the object by dt (s) while the arm moves from (theta, dtheta) with constant
-        ddtheta.  Returns the events of this step (also appended to :attr:`events`)."""
+    def step(self, dt, theta, dtheta, ddtheta, jerk=0.0) -> list:
+        """Advance the object by dt (s) while the arm moves from (theta, dtheta) with the
+        acceleration ddtheta + jerk tau (constant by default) a time tau into the step.
+        Returns the events of this step (also appended to :attr:`events`)."""
         dt = float(dt)
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        arm0 = (float(theta), float(dtheta), float(ddtheta))
+        arm0 = (float(theta), float(dtheta), float(ddtheta), float(jerk))
         if not all(math.isfinite(v) for v in arm0):
             raise ValueError(f"arm state must be finite, got {arm0!r}")
         self._step_events = []
-        self._arm = arm0
+        self._arm = arm0[:3]
         self._t_step0 = self.t
         self._resolve()  # the new acceleration may change the mode (e.g. a braking release)
         tau, torque, stalls = 0.0, 0.0, 0
@@ -1318,8 +1319,11 @@ def _motion_function(motion):
                      f"plan.ArmTrajectory, got {type(motion).__name__}")
 
 
+BREAK_MIN = 1e-8  # s: a break closer than this to a step's ends does not split the step
+
+
 def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dtheta0=None,
-             world_surfaces=(), t0=0.0, **kw) -> SimResult:
+             world_surfaces=(), t0=0.0, breaks=None, **kw) -> SimResult:
     """Simulate the object from ``t0`` to ``t_end`` while the arm follows ``motion``.
 
     Args:
@@ -1329,11 +1333,23 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
             :class:`~dynmanip_core.plan.ArmTrajectory`.
         t_end: end time, s; dt: step, s (the result is sampled every step).
         theta0, dtheta0: initial arm state (default: the motion at t0).
+        breaks: times (s) at which the motion's acceleration may change abruptly or its
+            constant pieces meet; default: none, or for an
+            :class:`~dynmanip_core.plan.ArmTrajectory` its sample times.
         **kw: further :class:`ObjectSimulator` arguments (``max_substep``, ``ds0``, options).
 
     Each step starts from the motion's (theta, dtheta) and holds the mean acceleration of the
     step, (dtheta(t + dt) - dtheta(t)) / dt, so the arm's velocity is continuous across
-    steps and the acceleration of a constant-acceleration motion is exact.
+    steps and the acceleration of a constant-acceleration motion is exact.  Given breaks,
+    the motion's acceleration is taken to be continuous between them: a step is advanced
+    piece by piece between the breaks inside it, each piece with the piece's mean
+    acceleration and the slope of the motion's ddtheta across it (a linear acceleration; the
+    result is still sampled every ``dt``, with the step's mean acceleration and load torque).
+    An event caused by the arm's acceleration (a release at a braking step, a contact force
+    reaching zero) is then located between the grid points, not at the start of the step that
+    contains it, and a force that reaches zero with the arm's acceleration changing smoothly
+    does not jump back at a grid point.  A sampled trajectory's velocity is linear between its
+    samples, so with its sample times as breaks the arm keeps to its velocity exactly.
     """
     f = _motion_function(motion)
     dt = float(dt)
@@ -1360,6 +1376,11 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
         modes.append(sim.mode)
         surfaces.append(sim.surface)
 
+    if breaks is None and isinstance(motion, ArmTrajectory):
+        breaks = motion.t
+    brk = np.unique(np.asarray([] if breaks is None else breaks, dtype=float).ravel())
+    if not np.all(np.isfinite(brk)):
+        raise ValueError("breaks must be finite times (s)")
     t = t0
     for i in range(n):
         h = min(dt, t_end - t) if i == n - 1 else dt
@@ -1368,7 +1389,29 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
         a = (dth_e - dth_i) / h
         if i == 0:
             record(0, th_i, dth_i, a)
-        sim.step(h, th_i, dth_i, a)
+        if not brk.size:
+            sim.step(h, th_i, dth_i, a)
+        else:  # piece by piece between the breaks inside the step
+            lo, hi = np.searchsorted(brk, [t + BREAK_MIN, t + h - BREAK_MIN])
+            cuts = [t, *brk[lo:hi].tolist(), t + h]
+            th_a, dth_a, torque = th_i, dth_i, 0.0
+            for k in range(len(cuts) - 1):
+                ta, tb = cuts[k], cuts[k + 1]
+                hk = tb - ta
+                th_b, dth_b, _ = (th_e, dth_e, None) if k == len(cuts) - 2 else f(tb)
+                # the acceleration is continuous between breaks: linear through the
+                # motion's own just inside the piece's ends, with the piece's mean; held
+                # constant where those do not average to the mean (a step in acceleration
+                # the breaks miss, as at a sequence's joints)
+                eps = min(BREAK_MIN, 0.25 * hk)
+                a0, a1 = f(ta + eps)[2], f(tb - eps)[2]
+                mean = (dth_b - dth_a) / hk
+                smooth = abs(0.5 * (a0 + a1) - mean) <= 0.05 * abs(a1 - a0) + 1e-6
+                jerk = (a1 - a0) / (hk - 2 * eps) if smooth else 0.0
+                sim.step(hk, th_a, dth_a, mean - 0.5 * jerk * hk, jerk)
+                torque += sim.load_torque * hk
+                th_a, dth_a = th_b, dth_b
+            sim.load_torque = torque / h
         t = t0 + (i + 1) * dt if i < n - 1 else t_end
         record(i + 1, sim._arm[0], sim._arm[1], a)
     return SimResult(t=rec["t"], x=rec["x"], y=rec["y"], phi=rec["phi"], dx=rec["dx"],
@@ -1492,7 +1535,9 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
     snatched object starts on) and those of ``library.world``, if it has any.
     ``arm_offset``, a callable t -> (dtheta, d dtheta/dt, d2 dtheta/dt2) in rad, rad/s,
     rad/s^2, is added to the planned arm motion while it runs (a tracking error; see
-    :mod:`dynmanip_core.robustness`); it should vanish at the plan's ends.
+    :mod:`dynmanip_core.robustness`); it should vanish at the plan's ends.  The replay steps
+    the simulator every ``dt`` and, inside a step, at the trajectory's sample times
+    (:func:`simulate`'s ``breaks``).
     """
     if plan.arm is None:
         raise ValueError(f"plan {plan.task!r} has no arm trajectory (planning failed: "
@@ -1528,8 +1573,10 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
             return float(th) + d0, float(dth) + d1, float(ddth) + d2
         return float(th), float(dth), float(ddth)
 
+    # the trajectory's samples as breaks: its velocity is linear between them, so the replay
+    # follows it exactly and locates a release at its braking step within the grid's step
     res = simulate(library.arm, obj, mu_true, task.contact, motion, t_last + settle, dt=dt,
-                   t0=t0, world_surfaces=world_surfaces, **kw)
+                   t0=t0, world_surfaces=world_surfaces, breaks=traj.t, **kw)
     x, y, phi = res.final_pose
     gx, gy, gphi = map(float, pose)
     pos_err = float(math.hypot(x - gx, y - gy))
