@@ -591,6 +591,26 @@ def carry_trajectory(arm, obj, contact_geom, theta_a, theta_b, duration, t0):
     return t0 + s * duration, th, dth, ddth
 
 
+def _joined(chunks, chunk):
+    """``chunk`` (t, theta, dtheta, ddtheta, effort, phase) to follow ``chunks``: its first
+    sample is the previous chunk's last (the same instant and arm state).  Where the
+    acceleration steps there (a carry ending at rest and a primitive starting to accelerate
+    from rest), the first sample is kept as the step's second side, BREAK_DT later (the
+    state carried on by its own acceleration), as the planner samples the steps inside a
+    primitive; elsewhere it is dropped."""
+    if not chunks:
+        return chunk
+    t, th, dth, ddth, tau, phase = chunk
+    if abs(ddth[0] - chunks[-1][3][-1]) <= 1e-9 and abs(tau[0] - chunks[-1][4][-1]) <= 1e-9:
+        return tuple(c[1:] for c in (t, th, dth, ddth, tau)) + (phase[1:],)
+    h = BREAK_DT
+    t, th, dth = (np.array(c, dtype=float) for c in (t, th, dth))
+    t[0] += h
+    th[0] += dth[0] * h + 0.5 * ddth[0] * h * h
+    dth[0] += ddth[0] * h
+    return t, th, dth, ddth, tau, phase
+
+
 def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
                   options: dict | None = None) -> Plan:
     """Plan a composed task: each primitive starts where the previous one ended, glued by
@@ -629,10 +649,9 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
             mus.append(float(need))
             tau = inverse_dynamics(arm, dth, ddth, object_torque(x, F_W, obj.inertia * ddth))
             v = point_velocity(th, dth, ec["c_L"])
-            # the carry's first sample is the previous step's last one: keep times increasing
-            k0 = 1 if arm_chunks else 0
-            arm_chunks.append((t[k0:], th[k0:], dth[k0:], ddth[k0:], tau[k0:],
-                               [f"carry{i}"] * (len(t) - k0)))
+            # the carry's first sample is the previous step's last one
+            arm_chunks.append(_joined(arm_chunks, (t, th, dth, ddth, tau,
+                                                   [f"carry{i}"] * len(t))))
             obj_chunks.append((t, x[:, 0], x[:, 1], th + ec["phi_L"], v[:, 0], v[:, 1], dth,
                                ["grasp"] * len(t)))
             phases.append({"name": f"carry{i}", "mode": "grasp", "start": t[0], "end": t[-1],
@@ -673,10 +692,10 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
         keep = np.array([ph != "hold" for ph in a.phase])
         if i == len(steps) - 1:
             keep[:] = True
-        first = 1 if arm_chunks else 0
-        sel = np.nonzero(keep)[0][first:]
-        arm_chunks.append((a.t[sel] + t_offset, a.theta[sel], a.dtheta[sel], a.ddtheta[sel],
-                           a.effort[sel], [f"{step}:{a.phase[j]}" for j in sel]))
+        sel = np.nonzero(keep)[0]
+        arm_chunks.append(_joined(arm_chunks, (
+            a.t[sel] + t_offset, a.theta[sel], a.dtheta[sel], a.ddtheta[sel], a.effort[sel],
+            [f"{step}:{a.phase[j]}" for j in sel])))
         ob = p.object
         obj_chunks.append((ob.t + t_offset, ob.x, ob.y, ob.phi, ob.dx, ob.dy, ob.dphi,
                            ob.mode))

@@ -128,6 +128,27 @@ def test_demo_sequence_plans_every_step(library):
     assert np.all(np.diff(t) > 0)
 
 
+@DEMO_TIME
+def test_demo_sequence_samples_the_steps_at_its_joints(library):
+    """Where a carry and a primitive meet, the acceleration may step (a carry ends at rest,
+    the primitive may start accelerating at once): the sequence samples such a step on both
+    sides, as the planner samples the steps inside a primitive, so that interpolating the
+    trajectory (the replay, the executor's setpoints) keeps it a step."""
+    from dynmanip_core.planner import BREAK_DT
+    a = planned(library, "demo").arm
+    part = [ph.split(":")[0] for ph in a.phase]
+    joints = [k for k in range(len(part) - 1) if part[k] != part[k + 1]]
+    assert len(joints) == 6  # snatch, carry, throw, carry, roll, carry, rolling throw
+    stepped = 0
+    for k in joints:
+        jump = abs(a.ddtheta[k + 1] - a.ddtheta[k])
+        if jump > 1e-6:  # rad/s^2
+            stepped += 1
+            assert a.t[k + 1] - a.t[k] == pytest.approx(BREAK_DT, abs=1e-9), part[k + 1]
+            assert a.t[k] in a.steps
+    assert stepped >= 2  # at least the roll's and the rolling throw's starts
+
+
 def _reversals(dtheta, eps=1e-2):
     signs = np.sign(dtheta[np.abs(dtheta) > eps])
     return int(np.sum(signs[1:] != signs[:-1]))
