@@ -197,6 +197,17 @@ def test_generic_downward_swing_pivots_an_instant_before_flight():
     assert res.mode[-1] == "flight"
 
 
+def swing_then_brake(A, T, brake=-60.0):
+    """The arm from rest at +A rad/s^2 until T, then at ``brake`` rad/s^2: (theta, dtheta,
+    ddtheta) of t."""
+    def motion(t):
+        if t < T:
+            return 0.5 * A * t * t, A * t, A
+        d = t - T
+        return 0.5 * A * T * T + A * T * d + 0.5 * brake * d * d, A * T + brake * d, brake
+    return motion
+
+
 def test_hard_brake_releases_a_throw_with_the_link_velocity():
     """Swing up at +6 rad/s^2 for 0.3 s, then brake at -60 rad/s^2: at the braking instant the
     required normal force jumps negative at both ends and the block flies off with the
@@ -204,12 +215,7 @@ def test_hard_brake_releases_a_throw_with_the_link_velocity():
     obj = box(0.038, 0.025)
     contact = on_top(obj, 0.45)
     A, T = 6.0, 0.3
-
-    def motion(t):
-        if t < T:
-            return 0.5 * A * t * t, A * t, A
-        d = t - T
-        return 0.5 * A * T * T + A * T * d - 30.0 * d * d, A * T - 60.0 * d, -60.0
+    motion = swing_then_brake(A, T)
     res = simulate(ARM, obj, 1.0, contact, motion, T + 0.02, dt=1e-3)
     ev = first(res.events, "flight")
     assert ev.t == pytest.approx(T, abs=1e-9) and res.events[0] is ev
@@ -230,12 +236,7 @@ def test_breaks_locate_a_release_between_the_grid_points():
     obj = box(0.038, 0.025)
     contact = on_top(obj, 0.45)
     A, T = 6.0, 0.3004
-
-    def motion(t):
-        if t < T:
-            return 0.5 * A * t * t, A * t, A
-        d = t - T
-        return 0.5 * A * T * T + A * T * d - 30.0 * d * d, A * T - 60.0 * d, -60.0
+    motion = swing_then_brake(A, T)
     g = C.edge_contact(obj, ARM.surface("top"), 0, contact.s)
     x0, v0, phi0, w0 = F.grasp_release_state(0.5 * A * T * T, A * T, g["c_L"], g["phi_L"])
     x, v, phi, _ = F.flight_state(x0, v0, phi0, w0, 0.32 - T)
