@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .motor import inverse_dynamics
-from .plan import ArmTrajectory
+from .plan import STEP_GAP, ArmTrajectory
 
 # ---------------------------------------------------------------------------------------
 # Execution options: one defaults table (STYLE item 7).  The nodes expose each as a ROS
@@ -109,6 +109,20 @@ class SetpointBuffer:
         self._pts.append(sp)
         self._times.append(sp.t)
         return superseded
+
+    def steps_between(self, t_a: float, t_b: float) -> list:
+        """The steps a stream samples on both sides (two setpoints less than
+        :data:`~dynmanip_core.plan.STEP_GAP` apart, as plans and the executor send a step of
+        the acceleration and feed-forward) whose second side lies in (t_a, t_b): the times
+        from which the new command holds."""
+        times = self._times
+        k = bisect.bisect_right(times, t_a)
+        out = []
+        while k < len(times) and times[k] < t_b:
+            if k > 0 and times[k] - times[k - 1] < STEP_GAP:
+                out.append(times[k])
+            k += 1
+        return out
 
     def sample(self, t: float) -> tuple:
         """(theta, dtheta, ddtheta, effort, dry) at time t; ``dry`` is how long (s) t lies

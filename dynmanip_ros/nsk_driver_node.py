@@ -235,7 +235,10 @@ class NskDriverNode(Node):
 
     def _step(self):
         # One fixed step from self.t to t: the setpoint and the state are both taken at the
-        # step's start (zero-order hold of the command over the step).
+        # step's start (zero-order hold of the command over the step), except that a step the
+        # stream samples on both sides (a brake, a release) takes effect at its own time: the
+        # servo step is split there, so the command's step is not held back to the next tick
+        # (up to 1 ms late, which moves a release and what the object does after it).
         t0 = self.t
         t = t0 + self.dt
         if self.mode == "fault_brake":
@@ -245,38 +248,48 @@ class NskDriverNode(Node):
                 self.mode = "fault_hold"
                 th = float(self.brake.theta[-1])
                 self.buffer.clear(Setpoint(t0, th, 0.0, 0.0, float(self.brake.effort[-1])))
+            cuts = []
         else:
+            cuts = self.buffer.steps_between(t0, t)
             sp = self.buffer.sample(t0)
             newest = self.buffer.newest
             if self.mode == "stream" and newest is not None \
                     and sp[4] > self.p["command_timeout"]:
+                cuts = []
                 if newest.at_rest:
                     self.mode = "hold"  # the stream ended at rest: hold there, no fault
                 else:
                     self._start_fault_brake(t0, newest)
                     sp = self.brake.sample(0.0)
-        tau_cmd = servo_torque(sp, self.motor.theta, self.motor.dtheta, self.p["kp"],
-                               self.p["kd"])
         if self.sim is not None and not self.sim_running and self.mode == "stream" \
                 and t0 >= self.stream_start:
             self._start_object(t0)
+        for ta, tb in zip([t0] + cuts, cuts + [t]):
+            if ta > t0:
+                sp = self.buffer.sample(ta)
+            self._advance(ta, tb - ta, sp)
+        self.t = t
+        self._publish_outputs(t)
+
+    def _advance(self, t0, h, sp):
+        """Motor and object from t0 over h (s) under setpoint ``sp``."""
+        tau_cmd = servo_torque(sp, self.motor.theta, self.motor.dtheta, self.p["kp"],
+                               self.p["kd"])
         tau_obj = self.sim.load_torque if self.sim_running else 0.0
         theta0, dtheta0 = self.motor.theta, self.motor.dtheta
-        ddtheta = self.motor.step(tau_cmd, self.dt, tau_obj)
+        ddtheta = self.motor.step(tau_cmd, h, tau_obj)
         self.peak_torque_seen = max(self.peak_torque_seen, abs(self.motor.tau_act))
-        self.t = t
         if self.sim_running:
             try:  # the object sees the arm move from its state at the step's start
-                events = self.sim.step(self.dt, theta0, dtheta0, ddtheta)
+                events = self.sim.step(h, theta0, dtheta0, ddtheta)
             except (RuntimeError, ValueError, ArithmeticError) as exc:
                 # never let the object model take the servo loop down: freeze the object
                 self.sim_running = False
-                self.sim_error = f"object simulation stopped at t={t:.3f} s: {exc}"
+                self.sim_error = f"object simulation stopped at t={t0 + h:.3f} s: {exc}"
                 self.get_logger().error(self.sim_error)
                 events = []
             if events:
                 self.last_events = (self.last_events + list(events))[-10:]
-        self._publish_outputs(t)
 
     def _world_surfaces(self):
         return tuple(getattr(self.library.world, "surfaces", ()) or ())

@@ -56,6 +56,21 @@ def test_buffer_holds_before_the_first_setpoint_and_reports_dry_time():
     assert dry == pytest.approx(0.01)
 
 
+def test_buffer_names_the_steps_a_stream_samples_on_both_sides():
+    """A stream sends a step (a brake) as two setpoints 1 us apart; the driver splits its
+    servo step at the second, from which the new command holds."""
+    buf = SetpointBuffer(Setpoint(0.0, 0.0, 0.0, 0.0, 0.0))
+    for t in (0.000, 0.002, 0.0034, 0.003401, 0.004, 0.006, 0.006001):
+        a = 5.0 if t < 0.0034005 else -60.0
+        buf.push(Setpoint(t, 0.0, 0.0, a, a))
+    assert buf.steps_between(0.002, 0.004) == [0.003401]
+    assert buf.steps_between(0.003401, 0.004) == []  # open at the left: already in effect
+    assert buf.steps_between(0.0, 0.0034) == []  # only its first side lies inside
+    assert buf.steps_between(0.0, 0.01) == [0.003401, 0.006001]
+    before, after = buf.sample(0.003400), buf.sample(0.003401)
+    assert (before[2], after[2]) == (5.0, -60.0)  # each side holds its own command
+
+
 def test_a_setpoint_at_rest_is_held_without_drift():
     buf = SetpointBuffer(Setpoint(0.0, 0.0, 0.0, 0.0, 0.0))
     buf.push(Setpoint(1.0, 0.7, 1e-4, 0.0, 0.3))
