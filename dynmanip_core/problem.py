@@ -670,20 +670,12 @@ class ManipulationProblem:
         return self._add(Block("initial_state", "eq", 2, "rad, rad/s"), fun)
 
     def add_end_state(self):
-        lo_hi = self.task.theta_end
-
+        """The arm at rest at the motion's end (no speed, no acceleration)."""
         def fun_rest(it):
             (u, du) = it["end"]
             return np.array([u[1], u[2] / 10.0]), \
                 None if du is None else np.stack([du[1], du[2] / 10.0])
-        blocks = [self._add(Block("end_at_rest", "eq", 2, "rad/s, 10 rad/s^2"), fun_rest)]
-        if lo_hi is not None:
-            def fun_end(it):
-                (u, du) = it["end"]
-                return np.array([u[0] - lo_hi[0], lo_hi[1] - u[0]]), \
-                    None if du is None else np.stack([du[0], -du[0]])
-            blocks.append(self._add(Block("end_angle", "ineq", 2, "rad"), fun_end))
-        return blocks
+        return self._add(Block("end_at_rest", "eq", 2, "rad/s, 10 rad/s^2"), fun_rest)
 
     def add_speed_limits(self):
         """|dtheta| <= vmax everywhere: the velocity is a quadratic B-spline whose control
@@ -1223,11 +1215,12 @@ class ManipulationProblem:
             self.add_flight()
         elif self.task.end_at_rest:
             self.add_end_state()
-        if self.has_flight and self.task.theta_end is not None:
-            self.add_end_state_angle_only()
+        if self.task.theta_end is not None:
+            self.add_end_angle()
         return self
 
-    def add_end_state_angle_only(self):
+    def add_end_angle(self):
+        """The arm's angle at the motion's end within the task's ``theta_end``."""
         lo_hi = self.task.theta_end
 
         def fun_end(it):

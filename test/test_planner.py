@@ -431,6 +431,17 @@ def expected_sizes(task, K, p):
             "roll_onset": 1, "roll_min_rate": p_roll - 1}
 
 
+def test_an_end_angle_bound_holds_whether_or_not_the_task_ends_at_rest():
+    """limits.theta_end bounds the end angle of a task that need not end at rest too (the
+    re-check checks it either way)."""
+    import dataclasses
+    carry = LIB.tasks["carry"]
+    assert carry.theta_end is not None
+    free_end = dataclasses.replace(carry, end_at_rest=False)
+    assert [b.name for b in build(free_end).blocks][-1] == "end_angle"
+    assert "end_at_rest" not in [b.name for b in build(free_end).blocks]
+
+
 def test_paper_tasks_have_their_phases_and_knots():
     got = {t: (LIB.tasks[t].phases, LIB.tasks[t].knots, LIB.tasks[t].mu_fixed)
            for t in ("snatch", "throw", "roll", "rolling_throw")}
