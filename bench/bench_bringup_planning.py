@@ -28,24 +28,17 @@ import platform
 import statistics
 import subprocess
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(110 + os.getpid() % 100))
+from bench_common import ROOT, isolate_ros, log, write_section  # bench/, beside this script
+
+isolate_ros()
 
 from dynmanip_core import planner  # noqa: E402
 from dynmanip_ros.bringup import Bringup  # noqa: E402
 from dynmanip_ros.client import SuiteClient  # noqa: E402
-from results_file import write_section  # noqa: E402  (bench/, beside this script)
 
 BEGIN, END = "<!-- bringup-planning:begin -->", "<!-- bringup-planning:end -->"
 HEADING = "## Planning inside the bring-up (bench/bench_bringup_planning.py)"
-
-
-def log(*a):
-    print(*a, file=sys.stderr, flush=True)
 
 
 def driver_values(client):

@@ -51,7 +51,7 @@ import scipy
 from dynmanip_core.config import load_library
 from dynmanip_core.planner import apply_overrides, plan, plan_task
 from dynmanip_core.problem import ManipulationProblem
-from results_file import write_section  # bench/, beside this script
+from bench_common import write_section  # bench/, beside this script
 
 REPO = Path(__file__).resolve().parent.parent
 BEGIN, END = "<!-- planner:begin -->", "<!-- planner:end -->"

@@ -34,14 +34,12 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(110 + os.getpid() % 100))
+from bench_common import isolate_ros, log, write_section  # bench/, beside this script
+
+isolate_ros()
 
 from rclpy.parameter import Parameter  # noqa: E402
 
@@ -50,16 +48,11 @@ from dynmanip_core.motor import inverse_dynamics  # noqa: E402
 from dynmanip_core.plan import ArmTrajectory, Plan  # noqa: E402
 from dynmanip_ros.bringup import Bringup  # noqa: E402
 from dynmanip_ros.client import SuiteClient  # noqa: E402
-from results_file import write_section  # noqa: E402  (bench/, beside this script)
 
 BEGIN, END = "<!-- streaming:begin -->", "<!-- streaming:end -->"
 HEADING = "## Streaming and tracking (bench/bench_streaming.py)"
 TRUE_OFF = {"inertia_scale": 1.1, "viscous_scale": 1.1, "coulomb_scale": 1.1,
             "torque_lag_scale": 1.1}
-
-
-def log(*a):
-    print(*a, file=sys.stderr, flush=True)
 
 
 def sway(library, duration, amplitude=0.25, period=2.0, dt=1e-3):
