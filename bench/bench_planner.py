@@ -114,7 +114,7 @@ def machine_info() -> dict:
     def git(*args):
         try:
             return subprocess.run(["git", "-C", str(REPO), *args], capture_output=True,
-                                  text=True, timeout=10).stdout.strip()
+                                  text=True, timeout=10).stdout.rstrip("\n")
         except (OSError, subprocess.SubprocessError):
             return ""
     commit = git("rev-parse", "--short", "HEAD") or "unknown"
@@ -240,6 +240,7 @@ def measure_item(lib, name: str, n_random) -> dict:
         return sum(b[key] for b in bests) if ok else float("nan")
     return {
         "name": name, "success": bool(p.success), "message": p.message, "mu": p.mu,
+        "knots": p.knots, "durations": p.durations,
         "wall": wall, "cpu": cpu, "eval_wall": eval_wall, "eval_cpu": eval_cpu,
         "starts": len(runs), "feasible_starts": sum(r["feasible"] for r in runs),
         "primitives": len(groups),
@@ -250,6 +251,16 @@ def measure_item(lib, name: str, n_random) -> dict:
         "runs": [{k: r[k] for k in ("start", "kind", "iterations", "evaluations", "time", "cpu",
                                     "eval_cpu", "feasible", "mu")} for r in runs],
     }
+
+
+def measure_parallel(lib, name: str, n_random, workers: int) -> dict:
+    """Plan ``name`` once with ``workers`` processes solving the starts (the pool warmed
+    beforehand): wall time, and the plan's solution to compare with the serial one."""
+    kw = {} if n_random is None else {"n_random": n_random}
+    t0 = time.perf_counter()
+    p = plan(lib, name, workers=workers, **kw, **uncached(plan))
+    return {"wall": time.perf_counter() - t0, "success": bool(p.success), "mu": p.mu,
+            "knots": p.knots, "durations": p.durations}
 
 
 def median(values):
@@ -348,7 +359,7 @@ def spread(values) -> str:
     return f" ({fmt_time(min(values))} to {fmt_time(max(values))})"
 
 
-def report(info, args, results, scaling, tasks, blas=None) -> str:
+def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str:
     out = []
     w = out.append
     w(f"Measured {info['date']} on {info['nproc']} cores ({info['cpu']}), Python "
@@ -458,6 +469,31 @@ def report(info, args, results, scaling, tasks, blas=None) -> str:
             for (n, msg), count in failures.items():
                 w(f"- {n} ({count} of {len(results[n])}): {msg}")
             w("")
+    if parallel:
+        w(f"### Parallel starts ({args.parallel} workers)")
+        w("")
+        w(f"`plan(..., workers={args.parallel})`: the starts solved by this process and "
+          f"{args.parallel - 1} helper process(es) (`dynmanip_core.start_pool`), each taking "
+          f"the next start as it comes free; the helpers were started and had imported the "
+          f"planner before the first timed plan (a cold helper takes about a second to "
+          f"import numpy and scipy).  Medians of {args.repeat} plan(s), against the serial "
+          f"whole plans above.  *Same plan*: the mu, knots and durations equal the serial "
+          f"plan's, bit for bit.")
+        w("")
+        w("| task | whole plan, 1 worker | whole plan, "
+          f"{args.parallel} workers (range) | speed-up | target | ratio | same plan |")
+        w("|---|---|---|---|---|---|---|")
+        for name, ps in parallel.items():
+            serial = median([r["wall"] for r in results[name]])
+            wall = median([q["wall"] for q in ps])
+            ref = results[name][0]
+            same = all(q["mu"] == ref["mu"] and q["knots"] == ref["knots"]
+                       and q["durations"] == ref["durations"] for q in ps)
+            w(f"| {name} | {fmt_time(serial)} | {fmt_time(wall)}"
+              f"{spread([q['wall'] for q in ps])} | {serial / wall:.2f}x | "
+              f"{fmt_time(TARGET_PLAN)} | {wall / TARGET_PLAN:.2f} | "
+              f"{'yes' if same else 'NO'} |")
+        w("")
     if scaling:
         w("### Scaling with knots and samples")
         w("")
@@ -518,6 +554,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scaling-tasks", nargs="+", default=list(SCALING_TASKS), metavar="NAME",
                     help=f"tasks of the scaling study (default: {' '.join(SCALING_TASKS)})")
     ap.add_argument("--no-scaling", action="store_true", help="skip the scaling study")
+    ap.add_argument("--parallel", type=int, default=2, metavar="N",
+                    help="also time each whole plan with N workers (default 2, the target "
+                         "machine's cores; 0 or 1 skips it)")
     ap.add_argument("--no-blas", action="store_true",
                     help="skip the BLAS thread comparison")
     ap.add_argument("--json", metavar="FILE", default=None,
@@ -552,6 +591,20 @@ def main(argv=None) -> int:
                 f"{r['mu']:.4f}, whole plan {r['wall']:.2f} s, best start "
                 f"{fmt_time(r['best_time'])} ({fmt_num(r['best_iterations'])} iterations), "
                 f"{r['feasible_starts']}/{r['starts']} starts feasible")
+    parallel = {}
+    if args.parallel > 1:
+        from dynmanip_core import start_pool
+        start_pool.warm(args.parallel)
+        for h in start_pool.POOL.ensure(args.parallel - 1):
+            while not h.poll_ready():
+                time.sleep(0.05)
+        for name in args.tasks:
+            parallel[name] = []
+            for k in range(args.repeat):
+                q = measure_parallel(lib, name, args.starts, args.parallel)
+                parallel[name].append(q)
+                log(f"{name} with {args.parallel} workers {k + 1}/{args.repeat}: whole plan "
+                    f"{q['wall']:.2f} s, mu {q['mu']:.4f}")
     scaling = []
     if not args.no_scaling:
         knots = QUICK_KNOTS if args.quick else SCALING_KNOTS
@@ -574,11 +627,11 @@ def main(argv=None) -> int:
         blas = measure_blas_threads(names)
     log(f"done in {time.perf_counter() - t_all:.0f} s")
     info["load_end"] = load_average()
-    body = report(info, args, results, scaling, lib.tasks, blas)
+    body = report(info, args, results, scaling, lib.tasks, blas, parallel)
     if args.json:
         Path(args.json).write_text(json.dumps(
             {"machine": info, "argv": argv, "results": results, "scaling": scaling,
-             "blas": blas},
+             "blas": blas, "parallel": parallel},
             indent=1, default=float))
         log(f"wrote the raw figures to {args.json}")
     print(body)

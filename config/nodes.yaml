@@ -17,6 +17,9 @@ planner:
     trajectory_rate: 500.0  # Hz: the executor's setpoint rate (executor.rate)
     plan_dir: ""  # save every successful plan as <plan_dir>/<task>.json; empty = don't
     plan_process: true  # plan in a worker process: the other nodes' loops keep the GIL
+    # processes solving a plan's starts; 1 leaves the second core to the driver and the
+    # executor (2 plans about 1.8x faster on 2 cores: bench/RESULTS.md; the plan is the same)
+    plan_workers: 1
 
 executor:
   ros__parameters:

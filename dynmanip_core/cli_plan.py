@@ -1,6 +1,7 @@
 """``dynmanip plan``: plan a task (or a composed sequence) and write its plan file.
 
     dynmanip plan TASK [-o FILE] [--plot FILE] [--set KEY=VALUE ...] [--starts N]
+                       [--workers N]
 
 prints one progress line per start (start, iterations, mu, feasible, time) and a summary;
 writes the plan file (JSON, docs/plan-file.md) to FILE (default out/TASK.plan.json); exit
@@ -11,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 from pathlib import Path
 
 from . import UsageError
@@ -28,6 +30,9 @@ def register(subparsers):
                    help="override a task field, e.g. --set goal.theta=-0.6 (repeatable)")
     p.add_argument("--starts", type=int, default=None, metavar="N",
                    help="random starts in addition to the task-shaped guesses")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
+                   help="processes solving the starts, this one included (default: the "
+                        "number of CPUs, %(default)s here); the plan is the same for any N")
     p.add_argument("--config", metavar="DIR", default=None, help="config folder")
     p.set_defaults(func=run)
 
@@ -56,6 +61,10 @@ def progress_line(run: dict) -> str:
 
 
 def run(args) -> int:
+    if args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    from . import start_pool
+    start_pool.warm(args.workers)  # the helpers import numpy and scipy while we set up
     from .config import ConfigError, load_library
     from .planner import plan
     try:
@@ -69,7 +78,8 @@ def run(args) -> int:
     print(f"planning {args.task} ...", flush=True)
     try:
         result = plan(library, args.task, overrides=overrides,
-                      progress=lambda r: print(progress_line(r), flush=True), **kw)
+                      progress=lambda r: print(progress_line(r), flush=True),
+                      workers=args.workers, **kw)
     except (KeyError, ValueError) as exc:
         raise UsageError(str(exc).strip("'\"")) from None
     out = Path(args.output or f"out/{args.task}.plan.json")

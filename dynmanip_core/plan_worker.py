@@ -51,7 +51,8 @@ class PlanCancelledError(RuntimeError):
 
 
 def _serve(conn, config_dir):
-    """The child's loop: ("plan", name, overrides, n_random, options) -> ("progress", run)*
+    """The child's loop: ("plan", name, overrides, n_random, options, workers) ->
+    ("progress", run)*
     then ("done", plan dict) or ("error", type name, message, traceback); ("stop",) ends."""
     try:
         from .config import load_library
@@ -75,15 +76,32 @@ def _serve(conn, config_dir):
             return  # the parent went away
         if request[0] == "stop":
             return
-        _, name, overrides, n_random, options = request
+        _, name, overrides, n_random, options, workers = request
         try:
             result = plan(library, name, overrides, progress=progress, n_random=n_random,
-                          options=options)
+                          options=options, workers=workers)
         except Exception as exc:
             message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
             conn.send(("error", type(exc).__name__, str(message), traceback.format_exc()))
         else:
             conn.send(("done", result.to_dict()))
+
+
+def spawn_child(module: str, *args: str):
+    """Start ``python -m module FD *args``, a fresh interpreter that imports this very package
+    (a worktree, a PYTHONPATH, an install) and talks over one end of a socket pair, FD.
+    Returns (Popen, Connection to the child)."""
+    ours, theirs = socket.socketpair()
+    env = dict(os.environ)
+    here = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = os.pathsep.join([here] + [p for p in env.get(
+        "PYTHONPATH", "").split(os.pathsep) if p])
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", module, str(theirs.fileno()), *args],
+                                pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL)
+    finally:
+        theirs.close()
+    return proc, Connection(ours.detach())
 
 
 class PlanWorker:
@@ -114,21 +132,9 @@ class PlanWorker:
             if self._proc is not None and self._proc.poll() is None:
                 return
             self._discard_locked()
-            ours, theirs = socket.socketpair()
-            env = dict(os.environ)
-            # the child imports this very package (a worktree, a PYTHONPATH, an install)
-            here = str(Path(__file__).resolve().parent.parent)
-            env["PYTHONPATH"] = os.pathsep.join([here] + [p for p in env.get(
-                "PYTHONPATH", "").split(os.pathsep) if p])
-            args = [sys.executable, "-m", "dynmanip_core.plan_worker", str(theirs.fileno())]
-            if self.config_dir is not None:
-                args.append(self.config_dir)
-            try:
-                proc = subprocess.Popen(args, pass_fds=(theirs.fileno(),), env=env,
-                                        stdin=subprocess.DEVNULL)
-            finally:
-                theirs.close()
-            self._proc, self._conn, self._ready = proc, Connection(ours.detach()), False
+            args = [] if self.config_dir is None else [self.config_dir]
+            self._proc, self._conn = spawn_child("dynmanip_core.plan_worker", *args)
+            self._ready = False
 
     def _discard_locked(self):
         proc, conn = self._proc, self._conn
@@ -173,7 +179,8 @@ class PlanWorker:
 
     # ------------------------------------------------------------------ requests
     def plan(self, name: str, overrides: dict | None = None, progress=None,
-             n_random: int = 4, options: dict | None = None, cancel_check=None) -> Plan:
+             n_random: int = 4, options: dict | None = None, cancel_check=None,
+             workers: int = 1) -> Plan:
         """:func:`dynmanip_core.planner.plan` in the child; same arguments and result.
 
         ``progress`` gets each start's scalar figures (:data:`PROGRESS_FIELDS`).
@@ -193,7 +200,7 @@ class PlanWorker:
                     raise PlanWorkerError(f"the planner's worker could not start: "
                                           f"{msg[1]}: {msg[2]}", msg[3])
                 self._ready = True
-            conn.send(("plan", name, overrides, n_random, options))
+            conn.send(("plan", name, overrides, n_random, options, workers))
             while True:
                 msg = self._receive(conn, proc, cancel_check)
                 if msg[0] == "progress":

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pickle
 import time
 import warnings
 
@@ -26,6 +27,7 @@ from .plan import ArmTrajectory, ObjectTrajectory, Plan, grid_with_steps
 from .problem import ManipulationProblem, settle_angle
 from .recheck import recheck
 from .roll import RollGeometry, integrate_roll, roll_dynamics
+from .start_pool import check_workers, run_starts
 
 SAMPLE_DT = 1e-3  # s, plan file sampling
 # s: a step of the arm's acceleration (the brake after a release, its switch, its end) is
@@ -258,12 +260,17 @@ _CACHE_SIZE = 32
 
 
 def plan(library: Library, name: str, overrides: dict | None = None, progress=None,
-         n_random: int = 4, options: dict | None = None, cache: bool = True) -> Plan:
+         n_random: int = 4, options: dict | None = None, cache: bool = True,
+         workers: int = 1) -> Plan:
     """Plan task or sequence ``name`` of the library.
 
     Planning is deterministic (seeded starts), so an identical request (same task record
     after overrides, arm, object, starts and options) returns the memoised plan of an
-    earlier call in this process (a copy of it) unless ``cache`` is False."""
+    earlier call in this process (a copy of it) unless ``cache`` is False.
+
+    ``workers`` > 1 solves the starts in that many processes, this one and helpers
+    (:mod:`dynmanip_core.start_pool`); the plan is the same, to the last bit."""
+    check_workers(workers)
     item = _lookup(library, name)
     key = None
     if cache:
@@ -277,7 +284,8 @@ def plan(library: Library, name: str, overrides: dict | None = None, progress=No
                 for run in hit.solver.get("runs", []):
                     progress({**run, "check": {}})
             return hit
-    result = _plan_uncached(library, name, item, overrides, progress, n_random, options)
+    result = _plan_uncached(library, name, item, overrides, progress, n_random, options,
+                            workers)
     if cache and result.success:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
@@ -285,17 +293,19 @@ def plan(library: Library, name: str, overrides: dict | None = None, progress=No
     return result
 
 
-def _plan_uncached(library, name, item, overrides, progress, n_random, options) -> Plan:
+def _plan_uncached(library, name, item, overrides, progress, n_random, options,
+                   workers) -> Plan:
     if isinstance(item, Task):
         return plan_task(library, apply_overrides(item, overrides), progress=progress,
-                         n_random=n_random, options=options)
+                         n_random=n_random, options=options, workers=workers)
     if overrides:
         raise ValueError(f"{name!r} is a sequence; overrides apply to single tasks only")
-    return plan_sequence(library, item, progress=progress, n_random=n_random, options=options)
+    return plan_sequence(library, item, progress=progress, n_random=n_random, options=options,
+                         workers=workers)
 
 
 def plan_task(library: Library, task: Task, progress=None, n_random: int = 4,
-              options: dict | None = None) -> Plan:
+              options: dict | None = None, workers: int = 1) -> Plan:
     """Multi-start SQP for one primitive; the best re-checked start wins.
 
     BLAS runs on one thread while it plans.  SLSQP's subproblem and the restoration's least
@@ -304,42 +314,61 @@ def plan_task(library: Library, task: Task, progress=None, n_random: int = 4,
     would depend on the machine's thread count (the throw with and without its wind-back,
     the rolling throw at mu 1.23 or 1.00).  On matrices of a few hundred rows by a dozen
     columns one thread is no slower (bench/RESULTS.md, "BLAS threads")."""
+    check_workers(workers)
     with threadpool_limits(limits=1, user_api="blas"):
-        return _plan_task(library, task, progress, n_random, options)
+        return _plan_task(library, task, progress, n_random, options, workers)
 
 
-def _plan_task(library, task, progress, n_random, options) -> Plan:
-    if task.object not in library.objects:
-        raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
-    obj = library.objects[task.object]
-    problem = ManipulationProblem(library.arm, obj, task, options).add_defaults()
+def make_problems(arm, obj, task: Task, options: dict | None):
+    """The NLP of a task and, for a task with a catch, its relaxed first stage (or None)."""
+    problem = ManipulationProblem(arm, obj, task, options).add_defaults()
     relaxed = None
     if problem.catch is not None and problem.opts["catch_impact"]:
         # a catch is solved in two stages: first without its touchdown constraints (impact,
         # pivot, settling), then the whole problem from there (a continuation: the
         # touchdown rows are stiff and mislead SQP from a far-off guess)
-        relaxed = ManipulationProblem(library.arm, obj, task,
+        relaxed = ManipulationProblem(arm, obj, task,
                                       {**(options or {}), "catch_impact": False})
         relaxed.add_defaults()
+    return problem, relaxed
+
+
+def run_start(problem: ManipulationProblem, relaxed, i: int, kind: str, z0) -> dict:
+    """Start i of a multi-start (its two stages if ``relaxed``), re-checked: its record."""
+    if relaxed is not None:
+        stage = solve_start(relaxed, z0)
+        run = solve_start(problem, stage["z"])
+        run["iterations"] += stage["iterations"]
+        run["evaluations"] += stage["evaluations"]
+        run["time"] += stage["time"]
+    else:
+        run = solve_start(problem, z0)
+    chk = recheck(problem, run["z"])
+    run.update(start=i, kind=kind, check=chk, feasible=chk["feasible"],
+               mu=float(problem.unpack(run["z"])[2]))
+    return run
+
+
+def _plan_task(library, task, progress, n_random, options, workers) -> Plan:
+    if task.object not in library.objects:
+        raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
+    obj = library.objects[task.object]
+    problem, relaxed = make_problems(library.arm, obj, task, options)
     t_start = time.perf_counter()
-    runs = []
+    starts = initial_guesses(problem, n_random=n_random)
+    if workers > 1 and len(starts) > 1:
+        runs = run_starts(lambda i: run_start(problem, relaxed, i, *starts[i]),
+                          pickle.dumps((library.arm, obj, task, options)), starts, workers,
+                          progress)
+    else:
+        runs = []
+        for i, (kind, z0) in enumerate(starts):
+            runs.append(run_start(problem, relaxed, i, kind, z0))
+            if progress is not None:
+                progress(runs[-1])
     best = None
-    for i, (kind, z0) in enumerate(initial_guesses(problem, n_random=n_random)):
-        if relaxed is not None:
-            stage = solve_start(relaxed, z0)
-            run = solve_start(problem, stage["z"])
-            run["iterations"] += stage["iterations"]
-            run["evaluations"] += stage["evaluations"]
-            run["time"] += stage["time"]
-        else:
-            run = solve_start(problem, z0)
-        chk = recheck(problem, run["z"])
-        run.update(start=i, kind=kind, check=chk, feasible=chk["feasible"],
-                   mu=float(problem.unpack(run["z"])[2]))
-        runs.append(run)
-        if progress is not None:
-            progress(run)
-        if chk["feasible"] and (best is None or run["objective"] < best["objective"]):
+    for run in runs:  # the first of the lowest objectives among the feasible starts
+        if run["feasible"] and (best is None or run["objective"] < best["objective"]):
             best = run
     elapsed = time.perf_counter() - t_start
     solver = {"starts": len(runs), "feasible_starts": sum(r["feasible"] for r in runs),
@@ -612,7 +641,7 @@ def _joined(chunks, chunk):
 
 
 def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
-                  options: dict | None = None) -> Plan:
+                  options: dict | None = None, workers: int = 1) -> Plan:
     """Plan a composed task: each primitive starts where the previous one ended, glued by
     static-equilibrium carries (minimum-jerk moves, checked against the grasp cone)."""
     from .contact import edge_contact, grasp_margins
@@ -675,7 +704,7 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
                 raise ValueError(f"sequence {seq.name!r}: task {step!r} starts with "
                                  f"{task.contact}, but the previous step ends with {contact}")
         p = plan_task(library, apply_overrides(task, ov), progress=progress, n_random=n_random,
-                      options=options)
+                      options=options, workers=workers)
         plans.append(p)
         parts.append(step)
         total_time += p.solver.get("time", 0.0)

@@ -102,6 +102,9 @@ PLANNER = COMMON + [
     ParamSpec("plan_process", bool, "plan in a worker process (true), so that planning does "
               "not hold the interpreter lock of the nodes sharing this process; false = in "
               "a thread of this process", read_only=True),
+    ParamSpec("plan_workers", int, "processes that solve a plan's starts (the planning "
+              "process and plan_workers - 1 helpers, dynmanip_core.start_pool); the plan is "
+              "the same for any value, only its time changes", (1, 64)),
 ]
 
 EXECUTOR = COMMON + [

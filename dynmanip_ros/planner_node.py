@@ -236,11 +236,13 @@ class PlannerNode(Node):
             if self.plan_worker is not None:
                 result = self.plan_worker.plan(name, overrides or None,
                                                progress=self._progress_callback,
-                                               cancel_check=self._cancel_check)
+                                               cancel_check=self._cancel_check,
+                                               workers=self.p["plan_workers"])
             else:
                 from dynmanip_core.planner import plan as plan_fn
                 result = plan_fn(self.library, name, overrides or None,
-                                 progress=self._progress_callback)
+                                 progress=self._progress_callback,
+                                 workers=self.p["plan_workers"])
         except (PlanCancelled, PlanCancelledError) as exc:
             return self._answer(response, False, {"task": name, "error": f"cancelled: {exc}"})
         except (ValueError, KeyError) as exc:

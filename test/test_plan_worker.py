@@ -49,6 +49,14 @@ def test_worker_plan_is_the_in_process_plan(worker):
                for r in runs)
 
 
+def test_worker_with_helpers_plans_the_same(worker):
+    runs = []
+    remote = worker.plan("throw", progress=runs.append, workers=2)
+    local = plan(load_library(), "throw", cache=False)
+    assert _without_clock(remote.to_dict()) == _without_clock(local.to_dict())
+    assert [r["start"] for r in runs] == list(range(local.solver["starts"]))
+
+
 def test_worker_keeps_its_memo(worker):
     first = worker.plan("carry")
     again = worker.plan("carry")

@@ -823,6 +823,8 @@ def test_cli_plan_writes_plan_and_figure(tmp_path, capsys, monkeypatch):
     (["--set", "knots=[7"], r"is not a number or JSON value"),
     (["--set", "bogus=1"], r"unknown field 'bogus'"),
     (["--set", "knots=3"], r"n_knots must be an integer >= 4"),
+    (["--workers", "0"], r"--workers must be >= 1, got 0"),
+    (["--starts", "-1"], r"--starts must be >= 0"),
 ])
 def test_cli_plan_bad_set_exits_2(tmp_path, capsys, args, pattern):
     from dynmanip_ros.cli import main

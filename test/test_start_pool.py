@@ -1,0 +1,134 @@
+"""Parallel starts (dynmanip_core.start_pool): a plan's starts solved by helper processes
+beside the caller.
+
+* The plan with helpers is the plan without them, bit for bit (every start's record but its
+  clock time), and the progress records come in start order.
+* A bad ``workers`` value is refused with an error naming it, before any planning.
+* An error raised in a helper reaches the caller: a bad request with its own type, a helper
+  that dies as a StartPoolError naming its exit code; the next call gets a new helper.
+* A helper ends when the process that started it ends.
+"""
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+import time
+
+import pytest
+
+from dynmanip_core import start_pool
+from dynmanip_core.config import load_library
+from dynmanip_core.planner import initial_guesses, make_problems, plan
+from dynmanip_core.start_pool import POOL, StartPoolError, check_workers
+
+CLOCK = ("time", "best_time")
+
+
+def _records(p):
+    return [{k: v for k, v in r.items() if k not in CLOCK} for r in p.solver["runs"]]
+
+
+@pytest.fixture(scope="module")
+def library():
+    return load_library()
+
+
+def _ready_helper():
+    (helper,) = POOL.ensure(1)
+    deadline = time.monotonic() + 30.0
+    while not helper.poll_ready():
+        assert time.monotonic() < deadline, "the helper did not start"
+        time.sleep(0.05)
+    return helper
+
+
+def test_helpers_give_the_same_plan_in_start_order(library):
+    seen = []
+    serial = plan(library, "throw", cache=False, workers=1)
+    _ready_helper()  # so that the helper takes part from the first start
+    parallel = plan(library, "throw", cache=False, workers=2,
+                    progress=lambda r: seen.append(r["start"]))
+    assert serial.success and parallel.success
+    assert parallel.knots == serial.knots and parallel.durations == serial.durations
+    assert parallel.mu == serial.mu
+    assert _records(parallel) == _records(serial)
+    assert parallel.check == serial.check
+    assert seen == list(range(serial.solver["starts"]))
+    assert parallel.arm.theta.tolist() == serial.arm.theta.tolist()
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2", None])
+def test_bad_workers_are_refused_by_name(library, bad):
+    with pytest.raises(ValueError, match="workers"):
+        check_workers(bad)
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        plan(library, "throw", cache=False, workers=bad)
+
+
+def _spec(library, name="throw", options=None):
+    task = library.tasks[name]
+    obj = library.objects[task.object]
+    problem, _ = make_problems(library.arm, obj, task, None)
+    starts = initial_guesses(problem, n_random=0)[:2]
+    return pickle.dumps((library.arm, obj, task, options)), starts
+
+
+def test_a_helpers_bad_request_error_keeps_its_type(library):
+    spec, starts = _spec(library, options={"no_such_option": 1.0})
+    helper = _ready_helper()
+
+    def local(i):
+        time.sleep(1.0)  # the helper gets the other start meanwhile, and fails at once
+        return {"start": i}
+    with pytest.raises(ValueError, match="unknown planner option 'no_such_option'"):
+        POOL.run(local, spec, starts, 2)
+    # the helper answered: it serves on, the same process
+    spec, starts = _spec(library)
+    runs = POOL.run(lambda i: (time.sleep(1.0), {"start": i, "local": True})[1], spec,
+                    starts, 2)
+    assert POOL.ensure(1)[0] is helper
+    assert [r["start"] for r in runs] == [0, 1]
+    assert sum("local" not in r for r in runs) == 1  # the helper solved one of them
+
+
+def test_a_helper_that_dies_is_reported_and_replaced(library):
+    spec, starts = _spec(library, "rolling_throw")  # a start takes seconds
+    helper = _ready_helper()
+
+    def local(i):
+        time.sleep(0.3)  # the helper is solving the other start by now
+        helper.proc.kill()
+        time.sleep(0.5)
+        return {"start": i}
+    with pytest.raises(StartPoolError, match=r"died \(exit code -9\)"):
+        POOL.run(local, spec, starts, 2)
+    assert not helper.alive()
+    fresh = _ready_helper()
+    assert fresh is not helper and fresh.alive()
+    spec, starts = _spec(library)
+    runs = POOL.run(lambda i: (time.sleep(1.0), {"start": i, "local": True})[1], spec,
+                    starts, 2)
+    assert [r["start"] for r in runs] == [0, 1]
+    (theirs,) = [r for r in runs if "local" not in r]  # the new helper solved one of them
+    assert isinstance(theirs["feasible"], bool) and theirs["kind"] == "shaped"
+
+
+def test_a_helper_ends_with_its_parent():
+    code = ("import time, sys\n"
+            "from dynmanip_core.start_pool import POOL\n"
+            "(h,) = POOL.ensure(1)\n"
+            "print(h.proc.pid, flush=True)\n"
+            "import os; os._exit(0)\n")  # no atexit: the helper is left to notice alone
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=True)
+    pid = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    pytest.fail(f"helper {pid} still runs 10 s after its parent ended")
