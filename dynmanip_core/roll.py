@@ -18,7 +18,9 @@ contact; psi must stay within :func:`dynmanip_core.contact.roll_bounds`.
 
 The state y = (psi, dpsi) is integrated with classical RK4 on a uniform grid; with
 ``sensitivity`` inputs the discrete forward sensitivities dy/dz are propagated exactly
-through the same RK4 steps (they are the derivatives of the numbers RK4 returns).
+through the same RK4 steps (they are the derivatives of the numbers RK4 returns).  Both
+loops run compiled (numba, :mod:`dynmanip_core._roll_numba`); :class:`_RollRK4Reference` is
+the same arithmetic in Python and numpy, with the same results to the last bit.
 """
 from __future__ import annotations
 
@@ -137,6 +139,17 @@ def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0
     return run.y, run.sensitivities(du_half, dh, dy0)
 
 
+_kernels = None  # dynmanip_core._roll_numba, imported by the first RollRK4
+
+
+def _roll_kernels():
+    global _kernels
+    if _kernels is None:
+        from . import _roll_numba
+        _kernels = _roll_numba
+    return _kernels
+
+
 class RollRK4:
     """One RK4 run of the roll ODE (:func:`integrate_roll`): the states ``y`` (N + 1, 2) at
     once, their forward sensitivities on demand (:meth:`sensitivities`), so that a caller
@@ -149,11 +162,43 @@ class RollRK4:
         M_4 = h/6 w_4 I,   M_i = h/6 w_i I + M_{i+1} c_{i+1} h A_{i+1}   (w = 1, 2, 2, 1)
     so Phi = I + sum M_i A_i, G gets M_i[:, 1] b_i in stage i's slot, and
     g_h = sum w_i k_i / 6 + sum M_i A_i c_i k_{i-1}.
-    Only the state recursion is sequential: the loop runs RK4 itself, with the parts of
-    f that depend on the arm state alone (the pin acceleration a) computed beforehand for
-    every half-step, and records each stage's r; the partials, the M_i, Phi, G and g_h
-    are then computed for all steps at once with numpy, by the same arithmetic, in the
-    same order, as :class:`_RollODE` (so the numbers are the same to the last bit).
+    The run itself precomputes the parts of f that depend on the arm state alone (the pin
+    acceleration a) for every half-step and records each stage's r and slope k; the
+    sensitivities then make the partials, the M_i, Phi, G and g_h of each step by the same
+    arithmetic, in the same order, as :class:`_RollODE`.
+
+    Both loops are compiled with numba (:mod:`dynmanip_core._roll_numba`, imported on first
+    use); :class:`_RollRK4Reference` is the same computation in Python and numpy, and gives
+    the same numbers to the last bit.
+    """
+
+    def __init__(self, geom: RollGeometry, u_half, h, y0):
+        k = _roll_kernels()
+        self.N, self.h = (len(u_half) - 1) // 2, h
+        self._geom = (float(geom.P[0]), float(geom.P[1]), geom.rho ** 2 + geom.r2)
+        Px, Py, D = self._geom
+        self.y, self._rec, self._arm = k.rk4_states(
+            np.asarray(u_half, dtype=float), float(h), float(y0[0]), float(y0[1]), Px, Py,
+            float(geom.vertex_B[0]), float(geom.vertex_B[1]), float(geom.beta), D,
+            GRAVITY)
+
+    def sensitivities(self, du_half, dh, dy0):
+        """dy (N + 1, 2, n): the derivatives of ``y`` w.r.t. z, given du_half (2N + 1, 3, n)
+        = d u_half / dz, dh (n,) = dh/dz and dy0 (2, n) = dy0/dz."""
+        Px, Py, D = self._geom
+        return _roll_kernels().rk4_sensitivities(
+            self._rec, self._arm, np.asarray(du_half, dtype=float),
+            np.asarray(dh, dtype=float), np.asarray(dy0, dtype=float), float(self.h), Px,
+            Py, D, GRAVITY)
+
+
+class _RollRK4Reference:
+    """The pure-Python/numpy implementation of :class:`RollRK4`, kept as its reference:
+    ``test/test_roll.py`` checks that the compiled kernels give the same numbers to the last
+    bit. The state recursion runs as a Python loop over scalars; the partials, the M_i,
+    Phi, G and g_h are computed for all steps at once with numpy, by the same arithmetic, in
+    the same order, as :class:`_RollODE`; the sequential sensitivity recursion is a loop of
+    2x2 numpy products.
     """
 
     def __init__(self, geom: RollGeometry, u_half, h, y0):
