@@ -10,15 +10,21 @@ Independent references:
 * the compound pendulum (arm at rest): energy is conserved and RK4 errors scale as h^4;
 * central differences of the whole integration for the forward sensitivities.
 """
+import math
+
 import numpy as np
 import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
 from dynmanip_core.bspline import UniformCubicBSpline
+from dynmanip_core.config import load_library
 from dynmanip_core.contact import point_margins, roll_face_normals
 from dynmanip_core.model import GRAVITY, RigidObject, Surface
-from dynmanip_core.roll import RollGeometry, _RollODE, integrate_roll, roll_dynamics
+from dynmanip_core.roll import (RollGeometry, RollRK4, _RollODE, _RollRK4Reference,
+                                 integrate_roll, roll_dynamics)
+
+_LIB = load_library()
 
 
 # ----------------------------------------------------------------------------- sympy model
@@ -321,3 +327,147 @@ def test_forward_sensitivities_vs_central_differences(seed):
     # the initial row is the seed, and the duration columns are not trivially zero
     np.testing.assert_array_equal(dy[0, :, 10:], np.eye(2))
     assert np.all(np.abs(dy[-1, :, 7:10]) > 0)
+
+
+# ----------------------------------------------------------------------------- compiled
+
+def _bits_equal(a, b):
+    """Same shape, dtype and bytes: equal to the last bit (signed zeros and NaNs included)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def _random_run(rng, N, n):
+    """Random geometry, arm samples (2N + 1, 3), step, start and seeds of the sensitivities
+    (du_half (2N + 1, 3, n), dh (n,), dy0 (2, n)); the arm samples span many turns."""
+    geom = random_geometry(rng)
+    u = np.stack([rng.uniform(-4, 4) + np.cumsum(rng.normal(0, 0.05, 2 * N + 1)),
+                  rng.normal(0, 5, 2 * N + 1), rng.normal(0, 40, 2 * N + 1)], -1)
+    h = 10 ** rng.uniform(-3.5, -1.5)
+    y0 = (rng.uniform(-np.pi, np.pi), rng.normal(0, 3))
+    return (geom, u, h, y0, rng.normal(size=(2 * N + 1, 3, n)), rng.normal(size=n),
+            rng.normal(size=(2, n)))
+
+
+def _blas_rounds_2x2_product_as_fma():
+    """Whether numpy's dot of a 2x2 and a 2xn matrix (the reference's step map, handed to
+    BLAS) rounds each entry as fma(P[i, 1], S[1], P[i, 0] S[0]), as OpenBLAS's gemm kernels
+    with FMA do (exact reference values from fractions)."""
+    from fractions import Fraction
+    rng = np.random.default_rng(7)
+    P, S = rng.normal(size=(2, 2)), rng.normal(size=(2, 64))
+    got = P.dot(S)
+    fma = [[float(Fraction(P[i, 1]) * Fraction(S[1, q]) + Fraction(P[i, 0] * S[0, q]))
+            for q in range(S.shape[1])] for i in range(2)]
+    plain = P[:, :1] * S[:1] + P[:, 1:] * S[1:]
+    assert not _bits_equal(np.array(fma), plain)  # the probe tells the two apart
+    return _bits_equal(got, np.array(fma))
+
+
+BLAS_FMA = _blas_rounds_2x2_product_as_fma()
+
+
+def test_compiled_sin_cos_are_libm_s():
+    """LLVM turns the kernels' sin and cos of one angle into one libm sincos call: it must
+    give the bits of math.sin and math.cos (vectorised sin/cos, e.g. numba with Intel SVML,
+    would not)."""
+    import numba
+
+    @numba.njit
+    def sin_cos(x):
+        s, c = np.empty_like(x), np.empty_like(x)
+        for i in range(x.size):
+            s[i], c[i] = math.sin(x[i]), math.cos(x[i])
+        return s, c
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.uniform(-1, 1, 20000) * 10.0 ** rng.integers(-8, 20, 20000),
+                        [0.0, -0.0, np.pi, -np.pi / 2, 1e300, 5e-324]])
+    s, c = sin_cos(x)
+    assert not numba.config.USING_SVML
+    assert _bits_equal(s, [math.sin(v) for v in x])
+    assert _bits_equal(c, [math.cos(v) for v in x])
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_compiled_states_are_the_reference_s(seed):
+    """RollRK4 (numba) and _RollRK4Reference (Python): the same states to the last bit, for
+    random geometries and arm motions, u_half in C and in Fortran order."""
+    rng = np.random.default_rng(300 + seed)
+    for N in (1, 2, 17, 116, 233):
+        geom, u, h, y0 = _random_run(rng, N, 1)[:4]
+        ref = _RollRK4Reference(geom, u, h, y0).y
+        assert _bits_equal(RollRK4(geom, u, h, y0).y, ref)
+        assert _bits_equal(RollRK4(geom, np.asfortranarray(u), h, y0).y, ref)
+        assert _bits_equal(integrate_roll(geom, u, h, y0), ref)
+
+
+@pytest.mark.skipif(not BLAS_FMA, reason="this BLAS does not round the reference's 2x2 step "
+                    "product as fma(P[i, 1], S[1], P[i, 0] S[0]): the reference's "
+                    "sensitivities then differ in their last bits (see the next test)")
+@pytest.mark.parametrize("seed", range(8))
+def test_compiled_sensitivities_are_the_reference_s(seed):
+    """The same sensitivities to the last bit, for n >= 2 design variables (with n = 1
+    numpy's einsum sums G du in another order), du_half contiguous or a moveaxis view (as
+    the planner passes it)."""
+    rng = np.random.default_rng(400 + seed)
+    for N, n in ((1, 2), (3, 5), (40, 13), (116, 12), (233, 27)):
+        geom, u, h, y0, du, dh, dy0 = _random_run(rng, N, n)
+        ref = _RollRK4Reference(geom, u, h, y0).sensitivities(du, dh, dy0)
+        run = RollRK4(geom, u, h, y0)
+        assert _bits_equal(run.sensitivities(du, dh, dy0), ref)
+        du_view = np.moveaxis(np.ascontiguousarray(np.moveaxis(du, 1, 0)), 0, 1)
+        assert _bits_equal(run.sensitivities(du_view, dh, dy0), ref)
+        # what integrate_roll returns is the same pair
+        y, dy = integrate_roll(geom, u, h, y0, du, dh, dy0)
+        assert _bits_equal(y, run.y) and _bits_equal(dy, ref)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_sensitivities_agree_with_the_reference_anyway(seed):
+    """Whatever the BLAS, and for n = 1: the reference and the kernels differ by rounding
+    at most (with n = 1 here by up to 2e-12 of a step's largest entry, after 116 steps)."""
+    rng = np.random.default_rng(500 + seed)
+    for N, n in ((116, 1), (116, 13)):
+        geom, u, h, y0, du, dh, dy0 = _random_run(rng, N, n)
+        ref = _RollRK4Reference(geom, u, h, y0).sensitivities(du, dh, dy0)
+        got = RollRK4(geom, u, h, y0).sensitivities(du, dh, dy0)
+        scale = np.max(np.abs(ref), axis=2, keepdims=True)
+        assert np.all(np.abs(got - ref) <= 1e-10 * np.maximum(np.abs(ref), scale))
+
+
+ROLL_TASKS = sorted(k for k, t in _LIB.tasks.items() if "r" in t.phases)
+
+
+@pytest.mark.skipif(not BLAS_FMA, reason="see test_compiled_sensitivities_are_the_reference_s")
+@pytest.mark.parametrize("task", ROLL_TASKS)
+def test_compiled_roll_is_the_reference_s_in_the_planner_problems(task, monkeypatch):
+    """Every roll integration of a shipped task's NLP, at its first initial guess and at a
+    perturbation of it, values and sensitivities: the kernels' numbers are the
+    reference's."""
+    from dynmanip_core import roll
+    from dynmanip_core.planner import initial_guesses
+    from dynmanip_core.problem import ManipulationProblem
+
+    checked = []
+
+    class Checked(RollRK4):
+        def __init__(self, geom, u_half, h, y0):
+            super().__init__(geom, u_half, h, y0)
+            self.ref = _RollRK4Reference(geom, u_half, h, y0)
+            assert _bits_equal(self.y, self.ref.y)
+            checked.append("y")
+
+        def sensitivities(self, du_half, dh, dy0):
+            dy = super().sensitivities(du_half, dh, dy0)
+            assert _bits_equal(dy, self.ref.sensitivities(du_half, dh, dy0))
+            checked.append("dy")
+            return dy
+    monkeypatch.setattr(roll, "RollRK4", Checked)
+    t = _LIB.tasks[task]
+    problem = ManipulationProblem(_LIB.arm, _LIB.objects[t.object], t).add_defaults()
+    lo, hi = np.array(problem.bounds(), dtype=float).T
+    z0 = np.clip(initial_guesses(problem, n_random=0)[0][1], lo, hi)
+    rng = np.random.default_rng(11)
+    for z in (z0, np.clip(z0 + 0.02 * rng.standard_normal(problem.n), lo, hi)):
+        problem.iterate(z, jac=True)
+    assert checked.count("y") == 2 and checked.count("dy") == 2
