@@ -11,11 +11,14 @@ to the last bit; ``test/test_roll.py`` checks that. Two details make it so:
 * no ``fastmath``: LLVM may then neither reassociate nor contract a multiply and an add
   into a fused multiply-add (FMA);
 * the one FMA that the reference does compute: its step map ``Phi_k dy_k`` is a numpy
-  ``dot`` of a 2x2 by a 2xn matrix, which numpy hands to OpenBLAS, whose x86-64 gemm
-  kernels with FMA (Haswell and later, Zen) round ``Phi[i, 0] dy[0] + Phi[i, 1] dy[1]`` as
-  ``fma(Phi[i, 1], dy[1], Phi[i, 0] dy[0])``. :func:`_fma` (LLVM's ``llvm.fma``, a single
-  rounding on every CPU) does the same here. A BLAS that rounds that product another way
-  makes the reference differ from these kernels in the last bits of the sensitivities.
+  ``dot`` of a 2x2 by a 2xn matrix, which numpy hands to OpenBLAS, whose Haswell gemm
+  kernel (the one it picks on this project's machines, AMD EPYC) rounds
+  ``Phi[i, 0] dy[0] + Phi[i, 1] dy[1]`` as ``fma(Phi[i, 1], dy[1], Phi[i, 0] dy[0])``.
+  :func:`_fma` (LLVM's ``llvm.fma``, a single rounding on every CPU) does the same here. A
+  BLAS that rounds that product another way makes the reference differ from these kernels
+  in the last bits of the sensitivities (``test/test_roll.py`` probes for it);
+* LLVM turns each sin/cos pair into one call of glibc's ``sincos``, which returns the bits
+  of ``sin`` and ``cos`` (the libm functions behind ``math.sin`` and ``math.cos``).
 
 ``gravity`` is passed in rather than read as a global: numba freezes globals into the
 compiled code, and the cache would not notice a change to ``model.GRAVITY``.
