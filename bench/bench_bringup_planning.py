@@ -5,7 +5,8 @@
 The Python bring-up (``dynmanip bringup``, ``dynmanip demo``, the tests) runs the planner, the
 executor and the simulated NSK driver in one interpreter.  For each task (default: snatch and
 rolling_throw) and each way of planning (planner parameter ``plan_process`` true: in the
-planner's worker process; false: in a thread of the bring-up's process), a fresh bring-up
+planner's worker process; false: in a thread of the bring-up's process; and the worker
+process with ``plan_workers`` 2, a helper solving starts beside it), a fresh bring-up
 plans the task once through ``/planner/plan/<task>`` while the driver holds the arm, and this
 reports, medians over ``--repeat`` bring-ups (default 3):
 
@@ -52,9 +53,17 @@ def driver_values(client):
     return d[3]
 
 
-def one_run(task, in_process):
+#: ways of planning: label -> planner parameters
+MODES = {
+    "the worker process": {"plan_process": True},
+    "a thread of the bring-up": {"plan_process": False},
+    "the worker process, plan_workers 2": {"plan_process": True, "plan_workers": 2},
+}
+
+
+def one_run(task, mode):
     planner._CACHE.clear()  # the thread planner's memo lives in this process
-    with Bringup(params={"planner": {"plan_process": not in_process}}) as suite:
+    with Bringup(params={"planner": dict(MODES[mode])}) as suite:
         client = SuiteClient(suite, name="bench_bringup_planning")
         before = driver_values(client)
         ok, answer = client.call(f"/planner/plan/{task}", timeout=1800.0)
@@ -82,13 +91,14 @@ def report(rows, args):
         "during the bring-up's life (mostly while planning; at most "
         f"{max(r['max_behind_before'] for rs in rows.values() for r in rs) * 1e3:.0f} ms "
         "before the plan request), *skipped* the simulated time it gave up after stalls "
-        "over 0.5 s.", "",
+        "over 0.5 s.  With `plan_workers` 2 the worker process starts its helper at the "
+        "request (a fresh bring-up per run), so the helper's start-up is in the plan time.",
+        "",
         "| task | planned in | plan time | servo loop behind (max over runs) | skipped |",
         "|---|---|---|---|---|"]
-    for (task, in_process), rs in rows.items():
+    for (task, mode), rs in rows.items():
         lines.append(
-            f"| {task} | {'a thread of the bring-up' if in_process else 'the worker process'}"
-            f" | {med(r['plan_time'] for r in rs):.2f} s | "
+            f"| {task} | {mode} | {med(r['plan_time'] for r in rs):.2f} s | "
             f"{med(r['max_behind'] for r in rs) * 1e3:.0f} ms "
             f"({max(r['max_behind'] for r in rs) * 1e3:.0f} ms) | "
             f"{med(r['skipped_time'] for r in rs):.2f} s |")
@@ -105,13 +115,13 @@ def main(argv=None):
         ap.error("--repeat must be at least 1")
     rows = {}
     for task in args.tasks:
-        for in_process in (False, True):
-            key = (task, in_process)
+        for mode in MODES:
+            key = (task, mode)
             rows[key] = []
             for i in range(args.repeat):
-                r = one_run(task, in_process)
+                r = one_run(task, mode)
                 rows[key].append(r)
-                log(f"{task}, {'thread' if in_process else 'worker process'}, run {i + 1}/"
+                log(f"{task}, {mode}, run {i + 1}/"
                     f"{args.repeat}: planned in {r['plan_time']:.2f} s (mu {r['mu']:.4f}), "
                     f"servo loop behind by up to {r['max_behind'] * 1e3:.0f} ms, skipped "
                     f"{r['skipped_time']:.2f} s")
