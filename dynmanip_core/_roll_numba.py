@@ -46,6 +46,15 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
+@numba.njit(cache=True, inline="always")
+def _stage(ang, vx, vy, ax, ay, dd, D):
+    """One RK4 stage of the roll ODE at angle beta + psi = ``ang``: the CM-to-contact vector
+    (rx, ry) and the slope of dpsi, (r x a) / D - ddtheta."""
+    c, s = math.cos(ang), math.sin(ang)
+    rx, ry = c * vx - s * vy, s * vx + c * vy
+    return rx, ry, (rx * ay - ry * ax) / D - dd
+
+
 @numba.njit(cache=True)
 def rk4_states(u_half, h, psi, dpsi, Px, Py, vx, vy, beta, D, gravity):
     """The RK4 run of :class:`RollRK4`.
@@ -77,25 +86,17 @@ def rk4_states(u_half, h, psi, dpsi, Px, Py, vx, vy, beta, D, gravity):
         ax0, ay0, dd0 = arm[2, j0], arm[3, j0], u_half[j0, 2]
         ax1, ay1, dd1 = arm[2, j1], arm[3, j1], u_half[j1, 2]
         ax3, ay3, dd3 = arm[2, j3], arm[3, j3], u_half[j3, 2]
-        ang = beta + psi
-        c, s = math.cos(ang), math.sin(ang)
-        rx0, ry0 = c * vx - s * vy, s * vx + c * vy
-        ka0, kb0 = dpsi, (rx0 * ay0 - ry0 * ax0) / D - dd0
+        rx0, ry0, kb0 = _stage(beta + psi, vx, vy, ax0, ay0, dd0, D)
+        ka0 = dpsi
         ps, dps = psi + hh * ka0, dpsi + hh * kb0
-        ang = beta + ps
-        c, s = math.cos(ang), math.sin(ang)
-        rx1, ry1 = c * vx - s * vy, s * vx + c * vy
-        ka1, kb1 = dps, (rx1 * ay1 - ry1 * ax1) / D - dd1
+        rx1, ry1, kb1 = _stage(beta + ps, vx, vy, ax1, ay1, dd1, D)
+        ka1 = dps
         ps, dps = psi + hh * ka1, dpsi + hh * kb1
-        ang = beta + ps
-        c, s = math.cos(ang), math.sin(ang)
-        rx2, ry2 = c * vx - s * vy, s * vx + c * vy
-        ka2, kb2 = dps, (rx2 * ay1 - ry2 * ax1) / D - dd1
+        rx2, ry2, kb2 = _stage(beta + ps, vx, vy, ax1, ay1, dd1, D)
+        ka2 = dps
         ps, dps = psi + h * ka2, dpsi + h * kb2
-        ang = beta + ps
-        c, s = math.cos(ang), math.sin(ang)
-        rx3, ry3 = c * vx - s * vy, s * vx + c * vy
-        ka3, kb3 = dps, (rx3 * ay3 - ry3 * ax3) / D - dd3
+        rx3, ry3, kb3 = _stage(beta + ps, vx, vy, ax3, ay3, dd3, D)
+        ka3 = dps
         r = rec[k]
         r[0, 0], r[0, 1], r[0, 2], r[0, 3] = rx0, rx1, rx2, rx3
         r[1, 0], r[1, 1], r[1, 2], r[1, 3] = ry0, ry1, ry2, ry3
