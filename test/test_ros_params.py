@@ -77,6 +77,9 @@ REFUSED = [
     ("nsk_driver", "mu_true", -0.1, "out of range"),
     ("nsk_driver", "servo_rate", 2000.0, "read-only"),
     ("planner", "trajectory_rate", 0.0, "out of range"),
+    ("planner", "plan_workers", 0, "out of range"),
+    ("planner", "plan_workers", 2.0, "type"),
+    ("planner", "plan_process", False, "read-only"),
     ("planner", "tasks.carry.initial_theta", 5.0, "out of range"),
     ("planner", "tasks.carry.knots", 2, "out of range"),
     ("planner", "tasks.carry.contact.s", 3.0, "out of range"),
@@ -102,6 +105,9 @@ def test_good_values_reach_the_node(context):
     ex = make(context, "executor")
     assert ex.set_parameters([Parameter("tracking_error_limit", value=0.2)])[0].successful
     assert ex.p["tracking_error_limit"] == 0.2
+    pl = make(context, "planner")
+    assert pl.set_parameters([Parameter("plan_workers", value=2)])[0].successful
+    assert pl.p["plan_workers"] == 2  # read by the next plan request
     drv = make(context, "nsk_driver")
     assert drv.set_parameters([Parameter("inertia_scale", value=1.1)])[0].successful
     assert drv.arm.inertia == pytest.approx(drv.library.arm.inertia * 1.1)

@@ -184,6 +184,24 @@ def test_parameter_overrides_change_the_plan(suite):
         assert set_remote(client, "planner", "tasks.carry.initial_theta", 0.0).successful
 
 
+def test_plan_workers_share_the_starts_and_give_the_same_plan(suite, library):
+    from dynmanip_core.planner import plan
+    _, client = suite
+    theta = 0.07  # an override no other test asks for: not in the worker's memo
+    assert set_remote(client, "planner", "plan_workers", 2).successful
+    assert set_remote(client, "planner", "tasks.carry.initial_theta", theta).successful
+    try:
+        ok, answer = client.call("/planner/plan/carry", 300.0)
+    finally:
+        assert set_remote(client, "planner", "tasks.carry.initial_theta", 0.0).successful
+        assert set_remote(client, "planner", "plan_workers", 1).successful
+    assert ok, answer
+    local = plan(library, "carry", {"initial_theta": theta}, cache=False)
+    assert answer["mu"] == pytest.approx(local.mu, abs=1e-9)  # the answer rounds it
+    assert answer["iterations"] == local.solver["iterations"]
+    assert answer["evaluations"] == local.solver["evaluations"]
+
+
 def test_bad_requests_get_clear_answers_and_every_node_keeps_serving(suite, library):
     _, client = suite
     # parameters out of range, or of the wrong type, are refused with the reason
