@@ -1,11 +1,15 @@
 """dynmanip_core: mechanics, planning, simulation and analysis for dynamic nonprehensile
-manipulation with a one-joint arm (Lynch and Mason 1996), in pure Python on numpy and scipy.
-This package never imports rclpy; the ROS 2 nodes live in ``dynmanip_ros``.
+manipulation with a one-joint arm (Lynch and Mason 1996), in Python on numpy and scipy (the
+roll's RK4 integration compiled with numba).  This package never imports rclpy; the ROS 2
+nodes live in ``dynmanip_ros``.
 
 Modules: :mod:`.model` (records), :mod:`.config` (config/*.yaml), :mod:`.kinematics`,
 :mod:`.contact` (friction cones), :mod:`.roll` (pin-joint roll), :mod:`.flight`,
-:mod:`.motor`, :mod:`.bspline`, :mod:`.plan` (plan files), :mod:`.simulator` (hybrid
-simulator), :mod:`.plotting`, and the ``cli_*`` subcommands of the ``dynmanip`` command.
+:mod:`.motor`, :mod:`.bspline`, :mod:`.problem`, :mod:`.planner` and :mod:`.recheck` (the
+NLP, the multi-start planner, the independent re-check), :mod:`.start_pool` (parallel
+starts), :mod:`.plan_worker` (planning in a child process), :mod:`.plan` (plan files),
+:mod:`.simulator` (hybrid simulator), :mod:`.plotting`, and the ``cli_*`` subcommands of the
+``dynmanip`` command.
 
 Conventions (DESIGN section 2): SI units and radians; world frame W with its origin on the
 joint axis, x horizontal, y up, gravity g = (0, -9.81) m/s^2; the link frame L turns with the
