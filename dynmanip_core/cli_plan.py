@@ -89,7 +89,8 @@ def run(args) -> int:
         worst = result.check.get("worst") or [{}]
         print(f"{args.task}: feasible plan, mu {result.mu:.4f}, "
               f"{s.get('iterations', 0)} iterations, {s.get('evaluations', 0)} evaluations, "
-              f"{s.get('time', 0.0):.2f} s; re-check worst "
+              f"{s.get('time', 0.0):.2f} s"
+              f"{f' ({args.workers} workers)' if args.workers > 1 else ''}; re-check worst "
               f"{worst[0].get('constraint', '-')} {worst[0].get('violation', 0.0):.2g}")
     else:
         print(f"{args.task}: no plan: {result.message}")

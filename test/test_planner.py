@@ -802,7 +802,7 @@ def test_cli_plan_writes_plan_and_figure(tmp_path, capsys, monkeypatch):
     # a fresh process has no memoised plans (planner._CACHE, if any): nor does this test
     monkeypatch.setattr(planner, "_CACHE", {}, raising=False)
     out, png = tmp_path / "carry.json", tmp_path / "carry.png"
-    assert main(["plan", "carry", "-o", str(out), "--plot", str(png)]) == 0
+    assert main(["plan", "carry", "-o", str(out), "--plot", str(png), "--workers", "2"]) == 0
     text = capsys.readouterr().out
     saved = Plan.load(out)
     assert saved.success and saved.task == "carry"
@@ -815,6 +815,7 @@ def test_cli_plan_writes_plan_and_figure(tmp_path, capsys, monkeypatch):
     summary = [ln for ln in lines if ln.startswith("carry: feasible plan, mu ")]
     assert len(summary) == 1
     assert f"{saved.solver['iterations']} iterations" in summary[0]
+    assert " s (2 workers); re-check worst " in summary[0]
     assert f"wrote {out}" in lines and f"wrote {png}" in lines
 
 
