@@ -60,6 +60,19 @@ def progress_line(run: dict) -> str:
             f"{run['time']:6.2f} s")
 
 
+def worst_checked(result) -> dict:
+    """The re-check's worst entry (relative to its tolerance) of a plan; of a sequence, over
+    its primitives, the constraint named ``step:constraint``; {} if there is none."""
+    parts = result.check.get("parts")
+    if parts is None:
+        return (result.check.get("worst") or [{}])[0]
+    steps = [p for p in result.parts if not p.startswith("carry(")]
+    entries = [{**c["worst"][0], "constraint": f"{step}:{c['worst'][0]['constraint']}"}
+               for step, c in zip(steps, parts) if c.get("worst")]
+    return max(entries, key=lambda e: e["violation"] / e["tolerance"] if e["tolerance"]
+               else e["violation"], default={})
+
+
 def run(args) -> int:
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
@@ -86,12 +99,12 @@ def run(args) -> int:
     result.save(out)
     s = result.solver
     if result.success:
-        worst = result.check.get("worst") or [{}]
+        worst = worst_checked(result)
         print(f"{args.task}: feasible plan, mu {result.mu:.4f}, "
               f"{s.get('iterations', 0)} iterations, {s.get('evaluations', 0)} evaluations, "
               f"{s.get('time', 0.0):.2f} s"
               f"{f' ({args.workers} workers)' if args.workers > 1 else ''}; re-check worst "
-              f"{worst[0].get('constraint', '-')} {worst[0].get('violation', 0.0):.2g}")
+              f"{worst.get('constraint', '-')} {worst.get('violation', 0.0):.2g}")
     else:
         print(f"{args.task}: no plan: {result.message}")
     print(f"wrote {out}")

@@ -841,3 +841,17 @@ def test_cli_plan_unknown_task_exits_2(tmp_path, capsys):
     from dynmanip_ros.cli import main
     assert main(["plan", "no_such_task", "-o", str(tmp_path / "x.json")]) == 2
     assert "unknown task 'no_such_task'" in capsys.readouterr().err
+
+
+def test_cli_summary_names_a_sequences_worst_checked_step():
+    from types import SimpleNamespace
+    from dynmanip_core.cli_plan import worst_checked
+    entry = lambda name, v: {"constraint": name, "violation": v, "unit": "angle",  # noqa
+                             "tolerance": 0.002}
+    seq = SimpleNamespace(parts=["snatch", "carry(-0.700)", "demo_throw"], check={
+        "feasible": True, "parts": [{"worst": [entry("roll_completed", 1e-4)]},
+                                    {"worst": [entry("release_goal.phi", 1.5e-3)]}]})
+    assert worst_checked(seq) == entry("demo_throw:release_goal.phi", 1.5e-3)
+    single = SimpleNamespace(parts=[], check={"worst": [entry("initial_state.theta", 0.0)]})
+    assert worst_checked(single) == entry("initial_state.theta", 0.0)
+    assert worst_checked(SimpleNamespace(parts=[], check={"worst": []})) == {}
