@@ -150,6 +150,23 @@ def _roll_kernels():
     return _kernels
 
 
+def warm_up():
+    """Load the compiled kernels of :class:`RollRK4` now (from numba's cache in about 0.3 s,
+    or compile them, once per machine and source change, in a few seconds) for every array
+    layout the planner passes, so that the first roll integration of a process costs no
+    more than the next (about 0.7 s here, from the cache).  The planner's worker process
+    calls it as it starts, with the node, before the first request."""
+    geom = RollGeometry(P=np.array([0.5, 0.05]), beta=0.0, vertex_B=np.array([0.03, -0.03]),
+                        rho=0.02, mass=0.1, tangent=np.array([1.0, 0.0]),
+                        normal=np.array([0.0, 1.0]))
+    n_half, n = 5, 3
+    u = np.zeros((3, n_half))  # as ManipulationProblem.iterate has it: rows of (3, m)
+    run = RollRK4(geom, u.T, 0.01, (0.0, 0.0))  # the NLP: a transposed (Fortran) view
+    RollRK4(geom, np.ascontiguousarray(u.T), 0.01, (0.0, 0.0))  # re-check, plan, simulator
+    du = np.zeros((3, n_half, n))
+    run.sensitivities(np.moveaxis(du, 0, 1), np.zeros(n), np.zeros((2, n)))  # a strided view
+
+
 class RollRK4:
     """One RK4 run of the roll ODE (:func:`integrate_roll`): the states ``y`` (N + 1, 2) at
     once, their forward sensitivities on demand (:meth:`sensitivities`), so that a caller

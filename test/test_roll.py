@@ -471,3 +471,26 @@ def test_compiled_roll_is_the_reference_s_in_the_planner_problems(task, monkeypa
     for z in (z0, np.clip(z0 + 0.02 * rng.standard_normal(problem.n), lo, hi)):
         problem.iterate(z, jac=True)
     assert checked.count("y") == 2 and checked.count("dy") == 2
+
+
+def test_warm_up_loads_every_kernel_layout_the_planner_uses():
+    """After roll.warm_up a roll task's NLP (values, Jacobians), its re-check and its plan
+    record need no new compiled specialisation: warm_up covers their array layouts."""
+    from dynmanip_core import _roll_numba
+    from dynmanip_core.config import load_library
+    from dynmanip_core.planner import build_plan, initial_guesses
+    from dynmanip_core.problem import ManipulationProblem
+    from dynmanip_core.recheck import recheck
+    from dynmanip_core.roll import warm_up
+    warm_up()
+    kernels = (_roll_numba.rk4_states, _roll_numba.rk4_sensitivities)
+    before = [len(k.signatures) for k in kernels]
+    assert all(before)
+    lib = load_library()
+    task = lib.tasks["rolling_throw"]
+    problem = ManipulationProblem(lib.arm, lib.objects[task.object], task).add_defaults()
+    z = initial_guesses(problem, n_random=0)[0][1]
+    problem.constraint_values(z, "ineq")
+    chk = recheck(problem, z)
+    build_plan(problem, z, {}, chk)
+    assert [len(k.signatures) for k in kernels] == before
