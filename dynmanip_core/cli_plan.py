@@ -66,7 +66,7 @@ def worst_checked(result) -> dict:
     parts = result.check.get("parts")
     if parts is None:
         return (result.check.get("worst") or [{}])[0]
-    steps = [p for p in result.parts if not p.startswith("carry(")]
+    steps = [q["task"] for q in result.solver["primitives"]]  # in the order of the parts
     entries = [{**c["worst"][0], "constraint": f"{step}:{c['worst'][0]['constraint']}"}
                for step, c in zip(steps, parts) if c.get("worst")]
     return max(entries, key=lambda e: e["violation"] / e["tolerance"] if e["tolerance"]

@@ -848,9 +848,11 @@ def test_cli_summary_names_a_sequences_worst_checked_step():
     from dynmanip_core.cli_plan import worst_checked
     entry = lambda name, v: {"constraint": name, "violation": v, "unit": "angle",  # noqa
                              "tolerance": 0.002}
-    seq = SimpleNamespace(parts=["snatch", "carry(-0.700)", "demo_throw"], check={
-        "feasible": True, "parts": [{"worst": [entry("roll_completed", 1e-4)]},
-                                    {"worst": [entry("release_goal.phi", 1.5e-3)]}]})
+    seq = SimpleNamespace(
+        parts=["snatch", "carry(-0.700)", "demo_throw"],
+        solver={"primitives": [{"task": "snatch"}, {"task": "demo_throw"}]},
+        check={"feasible": True, "parts": [{"worst": [entry("roll_completed", 1e-4)]},
+                                           {"worst": [entry("release_goal.phi", 1.5e-3)]}]})
     assert worst_checked(seq) == entry("demo_throw:release_goal.phi", 1.5e-3)
     single = SimpleNamespace(parts=[], check={"worst": [entry("initial_state.theta", 0.0)]})
     assert worst_checked(single) == entry("initial_state.theta", 0.0)
