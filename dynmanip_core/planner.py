@@ -197,8 +197,14 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
 
     SLSQP's iterates are watched: the best one that satisfies every NLP constraint (within
     ``feasible_tol``) is kept, as CFSQP keeps feasible iterates, so a run that wanders off
-    after reaching the feasible set still returns its best feasible point.  Returns dict with
-    z, objective, iterations, evaluations, time, status, message.
+    after reaching the feasible set still returns its best feasible point.  The watch also
+    ends a run that has stalled (planner options ``stall_iterations``, ``stall_ftol``,
+    ``stall_violation``): with a feasible iterate in hand, when the best feasible objective
+    has fallen by no more than ``stall_ftol`` (relative) over the last ``stall_iterations``
+    iterations, and the start ends there with that iterate; without one, when the least
+    violation has fallen by less than the fraction ``stall_violation`` over as many, and
+    the next round restores from there.  Returns dict with z, objective, iterations,
+    evaluations, time, status, message (status 10, "Stalled: ...", for a stalled run).
     """
     opts = problem.opts
     ev0 = problem.n_evaluations
@@ -212,37 +218,74 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
                                  problem.constraint_values(z, k, jac=False)[0]),
                          "jac": (lambda z, k=kind: problem.constraint_values(z, k)[1])})
     best = {"f": np.inf, "z": None}
+    n_stall, stall_ftol, stall_v = (opts["stall_iterations"], opts["stall_ftol"],
+                                    opts["stall_violation"])
+    run = {}  # this SLSQP run's progress: per iteration, best feasible f and least violation
 
-    def watch(z):
-        if nlp_violation(problem, z) <= feasible_tol:
+    def keep(z):  # -> the NLP violation at z
+        v = nlp_violation(problem, z)
+        if v <= feasible_tol:
             f = problem.objective_value(z)
             if f < best["f"]:
                 best.update(f=f, z=np.array(z, dtype=float))
+        return v
+
+    def watch(z):  # -> why the run has stalled, or None
+        v = keep(z)
+        if "f" not in run:  # the run's starting point, not one of its iterations
+            run.update(f=[best["f"]], v=[v])
+            return None
+        run["f"].append(best["f"])
+        run["v"].append(min(v, run["v"][-1]))
+        if len(run["f"]) <= n_stall:
+            return None
+        f_then, v_then = run["f"][-1 - n_stall], run["v"][-1 - n_stall]
+        if np.isfinite(best["f"]):
+            if f_then - best["f"] <= stall_ftol * max(1.0, abs(best["f"])):
+                return (f"Stalled: the best feasible objective fell by at most "
+                        f"{stall_ftol:g} (relative) in {n_stall} iterations")
+        elif run["v"][-1] > (1.0 - stall_v) * v_then:
+            return (f"Stalled: the least constraint violation fell by less than "
+                    f"{stall_v:g} (relative) in {n_stall} iterations")
+        return None
 
     z = z0
     iterations = 0
     for _ in range(rounds):
         if restore:
             z, _ = restore_feasibility(problem, z, tol=opts["restore_tol"])
+        run.clear()
         watch(z)
+        stalled = None
+
+        def callback(z):
+            nonlocal stalled
+            stalled = watch(z)
+            if stalled is not None:
+                raise StopIteration  # SLSQP ends the run at this iterate
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             # values and gradients apart: SLSQP's line search needs values alone
             res = minimize(problem.objective_value, z, jac=problem.objective_gradient,
                            method="SLSQP", bounds=problem.bounds(), constraints=cons,
-                           callback=watch,
+                           callback=callback,
                            options={"maxiter": maxiter or opts["maxiter"],
                                     "ftol": opts["ftol"]})
         iterations += int(res.nit)
+        status, message = int(res.status), str(res.message)
+        if stalled is not None:
+            status, message = 10, stalled
         z = res.x
-        watch(z)
-        if nlp_violation(problem, z) <= feasible_tol:
+        if stalled is not None and best["z"] is not None:
+            break  # a feasible point in hand and no progress on it
+        if keep(z) <= feasible_tol:
             break
     if best["z"] is not None:
         z = best["z"]
     return {"z": z, "objective": float(problem.objective_value(z)), "iterations": iterations,
             "evaluations": problem.n_evaluations - ev0, "time": time.perf_counter() - t0,
-            "status": int(res.status), "message": str(res.message),
+            "status": status, "message": message,
             "nlp_violation": nlp_violation(problem, z)}
 
 

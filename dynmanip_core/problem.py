@@ -76,6 +76,15 @@ PLANNER_DEFAULTS = {
     #                          zero angular acceleration)
     "maxiter": 150,
     "ftol": 1e-10,
+    "stall_iterations": 30,  # an SLSQP run stops when it has made no progress for this many
+    #                          iterations (maxiter or more: not before maxiter): with a
+    #                          feasible iterate, the best feasible objective fell by at most
+    #                          stall_ftol (relative); without one, the least NLP violation
+    #                          fell by less than stall_violation (relative).  Runs that
+    #                          wander cost the multi-start most of its time
+    #                          (docs/design-notes.md, "Robust SQP")
+    "stall_ftol": 1e-6,
+    "stall_violation": 0.01,
     "restore_tol": None,  # stop the feasibility restoration once every NLP row is within
     #                       this (None: the least squares runs to its own convergence;
     #                       1e-6, SLSQP's feasible tolerance, saves evaluations but changes

@@ -32,7 +32,7 @@ import pytest
 from dynmanip_core.config import load_library
 from dynmanip_core.plan import SCHEMA, Plan, plain
 from dynmanip_core.planner import (apply_overrides, initial_guesses, nlp_violation, plan,
-                                   restore_feasibility, verify_plan)
+                                   restore_feasibility, solve_start, verify_plan)
 from dynmanip_core.problem import PLANNER_DEFAULTS, ManipulationProblem, check_options
 from dynmanip_core.recheck import recheck
 
@@ -724,6 +724,41 @@ def test_plan_with_restoration_stopped_at_the_feasible_set():
     assert stopped.check["feasible"] and verify_plan(LIB, stopped)["feasible"]
     assert stopped.solver["evaluations"] < default.solver["evaluations"]
     assert stopped.mu <= default.mu * 1.001
+
+
+def _solve(task, start, **options):
+    problem = ManipulationProblem(LIB.arm, LIB.objects[LIB.tasks[task].object],
+                                  LIB.tasks[task], options).add_defaults()
+    return problem, solve_start(problem, initial_guesses(problem)[start][1])
+
+
+def test_a_stalled_feasible_run_ends_with_its_best_point():
+    # the roll's random start 6 reaches the feasible set at iteration 28 and then wanders:
+    # without the stall rule it runs both rounds to maxiter (300 iterations)
+    problem, run = _solve("roll", 6)
+    assert run["status"] == 10 and run["message"].startswith("Stalled: the best feasible")
+    n = PLANNER_DEFAULTS["stall_iterations"]
+    assert n < run["iterations"] < PLANNER_DEFAULTS["maxiter"]
+    assert run["nlp_violation"] <= 1e-6
+    _, full = _solve("roll", 6, stall_iterations=10**6)
+    assert full["status"] == 9 and full["iterations"] == 2 * PLANNER_DEFAULTS["maxiter"]
+    # what the extra 240 iterations gained is below the feasible set's own tolerance in
+    # the objective (squared impact speed): 3e-4 of 0.31
+    assert full["objective"] <= run["objective"] <= full["objective"] * (1 + 1e-3)
+
+
+def test_a_stalled_infeasible_run_goes_on_to_the_next_round():
+    # the rolling throw's relaxed stage from start 1: SLSQP's first round makes no headway
+    # on the violation; the stall ends it, the restoration and a second round follow
+    task = LIB.tasks["rolling_throw"]
+    problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
+                                  {"catch_impact": False}).add_defaults()
+    z0 = initial_guesses(problem)[1][1]
+    run = solve_start(problem, z0, rounds=1)
+    assert run["status"] == 10 and "least constraint violation" in run["message"]
+    assert run["iterations"] == PLANNER_DEFAULTS["stall_iterations"]
+    both = solve_start(problem, z0)
+    assert both["iterations"] > run["iterations"]
 
 
 UNREACHABLE = [
