@@ -80,7 +80,11 @@ def _rest_to_rest(a: float, delta: float):
 
 
 def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int = 0):
-    """Deterministic starts: guesses shaped for the task type, then seeded random ones."""
+    """Deterministic starts: guesses shaped for the task type, then seeded random ones,
+    each clipped to the NLP's bounds (as the feasibility restoration that begins a start
+    would clip it).  A start equal to an earlier one there is dropped: it would repeat that
+    start's run to the last bit (the snatch's random walks 2 and 4 both fall below the
+    table's joint limit and clip to the same knots)."""
     task = problem.task
     K = problem.K
     durs = {}
@@ -118,6 +122,7 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
     for _ in range(n_random):
         shapes.append(np.cumsum(rng.normal(0.0, 0.15, K)))
     starts = []
+    z_lo, z_hi = np.array(problem.bounds(), dtype=float).T
     for i, shape in enumerate(shapes):
         if isinstance(shape, tuple):  # a time profile theta0 + f(t / T): fit the knots,
             tt = np.linspace(0.0, T, 4 * K)  # the start state weighted to hold exactly
@@ -135,7 +140,9 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
         z = list(knots) + [durs[k] for k in problem.phase_keys]
         if problem.mu_free:
             z.append(min(1.0, task.mu_max))
-        starts.append(("shaped" if i < len(shapes) - n_random else "random", np.array(z)))
+        z = np.clip(z, z_lo, z_hi)
+        if not any(np.array_equal(z, other) for _, other in starts):
+            starts.append(("shaped" if i < len(shapes) - n_random else "random", z))
     return starts
 
 

@@ -726,6 +726,26 @@ def test_plan_with_restoration_stopped_at_the_feasible_set():
     assert stopped.mu <= default.mu * 1.001
 
 
+@pytest.mark.parametrize("task", TASKS)
+def test_starts_are_within_bounds_and_distinct(task):
+    problem = build(task)
+    lo, hi = np.array(problem.bounds(), dtype=float).T
+    starts = initial_guesses(problem)
+    for _, z in starts:
+        assert np.all(lo <= z) and np.all(z <= hi)
+    for i, (_, z) in enumerate(starts):
+        assert not any(np.array_equal(z, other) for _, other in starts[:i])
+
+
+def test_a_start_that_clips_onto_an_earlier_one_is_dropped():
+    # the snatch's second and fourth random walks both fall below the table's joint limit
+    # and clip to the same knots: one start of 7 goes
+    problem = build("snatch")
+    starts = initial_guesses(problem)
+    assert [kind for kind, _ in starts] == ["shaped"] * 3 + ["random"] * 3
+    assert len(initial_guesses(problem, n_random=0)) == 3
+
+
 def _solve(task, start, **options):
     problem = ManipulationProblem(LIB.arm, LIB.objects[LIB.tasks[task].object],
                                   LIB.tasks[task], options).add_defaults()
