@@ -63,6 +63,41 @@ def _row_starts(n, K):
     return starts
 
 
+_KERNELS = None
+_ORDERS: dict = {}
+
+
+def _kernels():
+    """The compiled kernels (imported on first use: numba takes 0.2 s to import)."""
+    global _KERNELS
+    if _KERNELS is None:
+        from . import _bspline_numba
+        _KERNELS = _bspline_numba
+    return _KERNELS
+
+
+def _orders_array(orders) -> np.ndarray:
+    orders = tuple(int(k) for k in orders)
+    arr = _ORDERS.get(orders)
+    if arr is None:
+        if any(not 0 <= k <= 3 for k in orders):
+            raise ValueError(f"derivative orders must be 0..3, got {orders}")
+        arr = np.array(orders, dtype=np.int64)
+        _ORDERS[orders] = arr
+    return arr
+
+
+def warm_up():
+    """Load the compiled kernels now (from numba's cache, or compile them once per machine
+    and source change) for the array layouts the planner passes, so that the first plan
+    of a process does not pay for it.  The planner's worker process calls it as it
+    starts (:func:`dynmanip_core.planner.warm_up`)."""
+    spline = UniformCubicBSpline(5)
+    t = np.linspace(0.0, 1.0, 3)
+    B = spline.bases_array(t, 1.0, (0, 1, 2, 3))
+    _kernels().arm_derivatives(B, B @ np.zeros(5), 1.0, t, np.zeros((3, 6)), np.zeros(6))
+
+
 class UniformCubicBSpline:
     """A uniform cubic B-spline with ``n_knots`` knot points on [0, T].
 
@@ -89,6 +124,21 @@ class UniformCubicBSpline:
 
     def bases(self, t, T: float, orders=(0, 1, 2)) -> list:
         """Basis matrices for several derivative orders at once (shared segment lookup)."""
+        return list(self.bases_array(t, T, orders))
+
+    def bases_array(self, t, T: float, orders=(0, 1, 2)) -> np.ndarray:
+        """:meth:`bases` as one array (len(orders), len(t), K), compiled
+        (:mod:`dynmanip_core._bspline_numba`)."""
+        if not T > 0:
+            raise ValueError(f"duration T must be > 0, got {T!r}")
+        k = _kernels()
+        t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))
+        return k.bases(t, float(T), self.n_segments, self.n_knots, _orders_array(orders),
+                       k.PC, k.DC)
+
+    def _bases_reference(self, t, T: float, orders=(0, 1, 2)) -> list:
+        """The numpy implementation of :meth:`bases`, kept as its reference
+        (``test/test_bspline.py``)."""
         if not T > 0:
             raise ValueError(f"duration T must be > 0, got {T!r}")
         t = np.atleast_1d(np.asarray(t, dtype=float))

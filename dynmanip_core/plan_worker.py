@@ -56,10 +56,9 @@ def _serve(conn, config_dir):
     then ("done", plan dict) or ("error", type name, message, traceback); ("stop",) ends."""
     try:
         from .config import load_library
-        from .planner import plan
-        from .roll import warm_up
+        from .planner import plan, warm_up
         library = load_library(config_dir)
-        warm_up()  # the compiled roll kernels, before the first request rather than in it
+        warm_up()  # the compiled kernels, before the first request rather than in it
     except Exception as exc:
         conn.send(("error", type(exc).__name__, str(exc), traceback.format_exc()))
         return

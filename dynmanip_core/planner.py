@@ -296,6 +296,16 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
             "nlp_violation": nlp_violation(problem, z)}
 
 
+def warm_up():
+    """Load every compiled kernel the planner uses (B-spline, roll integration) for the
+    array layouts it passes: a process that plans calls it once before its first plan
+    (the planner's worker process does, as it starts), so that the first plan costs no
+    more than the next."""
+    from . import bspline, roll
+    bspline.warm_up()
+    roll.warm_up()
+
+
 def _lookup(library: Library, name: str):
     if name in library.tasks:
         return library.tasks[name]

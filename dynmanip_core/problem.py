@@ -416,18 +416,13 @@ class ManipulationProblem:
     # ----------------------------------------------------------------- shared iterate
     def _arm_values(self, knots, T, t):
         """theta and its derivatives of orders 0..3 (4, m) at times t, with the bases."""
-        B = self.spline.bases(t, T, (0, 1, 2, 3))
-        vals = np.stack([Bk @ knots for Bk in B])  # (4, m)
-        return B, vals
+        B = self.spline.bases_array(t, T, (0, 1, 2, 3))
+        return B, B @ knots  # (4, m, K), (4, m)
 
     def _arm_derivatives(self, B, vals, T, t, dt_dz, dT_dz):
         """Total derivatives (3, m, n) of theta, dtheta, ddtheta at times t."""
-        dT = self.spline.duration_derivative(vals, t, T)  # (3, m)
-        du = np.zeros((3, len(t), self.n))
-        for k in range(3):
-            du[k, :, : self.K] = B[k]
-        du += vals[1:][:, :, None] * dt_dz[None] + dT[:, :, None] * dT_dz[None, None, :]
-        return du
+        from .bspline import _kernels
+        return _kernels().arm_derivatives(B, vals, float(T), t, dt_dz, dT_dz)
 
     def _arm_samples(self, knots, T, t, dt_dz, dT_dz):
         """theta, dtheta, ddtheta (3, m) at times t and their total derivatives (3, m, n)."""
@@ -511,8 +506,7 @@ class ManipulationProblem:
         # first used (:meth:`_derivatives`)
         it["_ends"] = {}
         for name, tt in (("start", 0.0), ("end", T)):
-            B = self.spline.bases(np.array([tt]), T, (0, 1, 2, 3))
-            vals = np.stack([Bk @ knots for Bk in B])
+            B, vals = self._arm_values(knots, T, np.array([tt]))
             it[name] = (vals[:3, 0], None)
             it["_ends"][name] = (B, vals, tt)
         self._cache_key, self._cache = cache_key, it
@@ -528,13 +522,9 @@ class ManipulationProblem:
         T, dT_dz = it["T"], it["dT_dz"]
         for name, frac_T in (("start", 0.0), ("end", 1.0)):
             B, vals, tt = it["_ends"][name]
-            dt_dz = (dT_dz * frac_T)[None]
-            dTd = self.spline.duration_derivative(vals, np.array([tt]), T)
-            du = np.zeros((3, self.n))
-            for k in range(3):
-                du[k, : self.K] = B[k][0]
-            du += vals[1:, 0][:, None] * dt_dz + dTd[:, 0][:, None] * dT_dz[None]
-            it[name] = (it[name][0], du)
+            du = self._arm_derivatives(B, vals, T, np.array([tt]), (dT_dz * frac_T)[None],
+                                       dT_dz)
+            it[name] = (it[name][0], du[:, 0])
         for key in self.contact_phases:
             ph = it["phase"][key]
             B, vals, t, dt_dz = it["_arm"][key]

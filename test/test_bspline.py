@@ -213,3 +213,89 @@ def _call(kind):
 def test_bad_input_raises_naming_argument(kind, match):
     with pytest.raises(ValueError, match=match):
         _call(kind)
+
+
+# ------------------------------------------------------------------ compiled kernels
+def _blas_sums_the_power_product_as_fmas():
+    """Whether numpy's (n, 4) x (4, 4) product (the reference's local polynomials, handed to
+    BLAS) rounds each entry as fma(a3, b3, fma(a2, b2, fma(a1, b1, a0 b0))), as OpenBLAS's
+    gemm kernels with FMA do (exact values from fractions)."""
+    from fractions import Fraction
+    rng = np.random.default_rng(5)
+    A, Bm = rng.normal(size=(64, 4)), rng.normal(size=(4, 4))
+
+    def fma(a, b, c):
+        return float(Fraction(a) * Fraction(b) + Fraction(c))
+    want = np.array([[fma(A[i, 3], Bm[3, c], fma(A[i, 2], Bm[2, c],
+                                                  fma(A[i, 1], Bm[1, c], A[i, 0] * Bm[0, c])))
+                      for c in range(4)] for i in range(64)])
+    # one row (numpy's gemv): fma(a2, b2, a0 b0) + fma(a3, b3, a1 b1)
+    row = [[fma(A[i, 2], Bm[2, c], A[i, 0] * Bm[0, c]) + fma(A[i, 3], Bm[3, c],
+                                                             A[i, 1] * Bm[1, c])
+            for c in range(4)] for i in range(64)]
+    return np.array_equal(A @ Bm, want) and all(
+        np.array_equal(A[i:i + 1] @ Bm, np.array(row[i:i + 1])) for i in range(64))
+
+
+BLAS_FMA = _blas_sums_the_power_product_as_fmas()
+
+
+@pytest.mark.skipif(not BLAS_FMA, reason="this BLAS sums the reference's power product "
+                                         "otherwise: the kernel then differs by a rounding")
+@pytest.mark.parametrize("n_knots", [4, 7, 9, 15])
+def test_compiled_bases_are_the_numpy_reference_s(n_knots):
+    # the kernel of dynmanip_core._bspline_numba against the numpy implementation, bit for
+    # bit, at random times (inside, at both ends, outside [0, T], on segment joints)
+    rng = np.random.default_rng(n_knots)
+    spline = UniformCubicBSpline(n_knots)
+    for T in (0.05, 0.7, 2.3):
+        M = spline.n_segments
+        t = np.concatenate([rng.uniform(0.0, T, 2000), [0.0, T, -0.1, T + 0.1],
+                            np.arange(M + 1) * (T / M)])
+        for orders in ((0, 1, 2, 3), (0, 1), (2,), (3, 0)):
+            got = spline.bases_array(t, T, orders)
+            want = np.array(spline._bases_reference(t, T, orders))
+            assert got.shape == want.shape == (len(orders), len(t), n_knots)
+            assert np.array_equal(got, want)
+        # one sample at a time (the motion's ends, the planner's start guesses), and two
+        for tt in np.concatenate([rng.uniform(0.0, T, 200), [0.0, T]]):
+            one = np.array([tt])
+            assert np.array_equal(spline.bases_array(one, T, (0, 1, 2, 3)),
+                                  np.array(spline._bases_reference(one, T, (0, 1, 2, 3))))
+        two = t[:2]
+        assert np.array_equal(spline.bases_array(two, T), np.array(spline._bases_reference(two, T)))
+
+
+def test_compiled_bases_match_the_numpy_reference_closely():
+    # whatever the BLAS: within a rounding
+    rng = np.random.default_rng(2)
+    spline = UniformCubicBSpline(9)
+    t = rng.uniform(0.0, 1.3, 500)
+    got = spline.bases_array(t, 1.3, (0, 1, 2, 3))
+    want = np.array(spline._bases_reference(t, 1.3, (0, 1, 2, 3)))
+    scale = np.max(np.abs(want), axis=(1, 2), keepdims=True)
+    assert np.all(np.abs(got - want) <= 4e-16 * scale)
+
+
+def test_compiled_arm_derivatives_are_numpy_s():
+    from dynmanip_core import _bspline_numba as k
+    rng = np.random.default_rng(3)
+    spline = UniformCubicBSpline(9)
+    T, n = 0.9, 13
+    knots = rng.normal(0.0, 1.0, 9)
+    t = np.sort(rng.uniform(0.0, T, 25))
+    B = spline.bases_array(t, T, (0, 1, 2, 3))
+    vals = B @ knots
+    dt_dz = rng.normal(0.0, 1.0, (len(t), n))
+    dT_dz = rng.normal(0.0, 1.0, n)
+    du = k.arm_derivatives(B, vals, T, t, dt_dz, dT_dz)
+    dT = spline.duration_derivative(vals, t, T)
+    want = np.zeros((3, len(t), n))
+    want[:, :, :9] = B[:3]
+    want += vals[1:][:, :, None] * dt_dz[None] + dT[:, :, None] * dT_dz[None, None, :]
+    assert np.array_equal(du, want)
+
+
+def test_bad_derivative_order_raises():
+    with pytest.raises(ValueError, match=r"derivative orders must be 0\.\.3, got \(0, 4\)"):
+        UniformCubicBSpline(7).bases(np.array([0.1]), 1.0, (0, 4))

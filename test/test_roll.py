@@ -474,16 +474,16 @@ def test_compiled_roll_is_the_reference_s_in_the_planner_problems(task, monkeypa
 
 
 def test_warm_up_loads_every_kernel_layout_the_planner_uses():
-    """After roll.warm_up a roll task's NLP (values, Jacobians), its re-check and its plan
-    record need no new compiled specialisation: warm_up covers their array layouts."""
-    from dynmanip_core import _roll_numba
+    """After planner.warm_up a roll task's NLP (values, Jacobians), its re-check and its
+    plan record need no new compiled specialisation: warm_up covers their array layouts."""
+    from dynmanip_core import _bspline_numba, _roll_numba
     from dynmanip_core.config import load_library
-    from dynmanip_core.planner import build_plan, initial_guesses
+    from dynmanip_core.planner import build_plan, initial_guesses, warm_up
     from dynmanip_core.problem import ManipulationProblem
     from dynmanip_core.recheck import recheck
-    from dynmanip_core.roll import warm_up
     warm_up()
-    kernels = (_roll_numba.rk4_states, _roll_numba.rk4_sensitivities)
+    kernels = (_roll_numba.rk4_states, _roll_numba.rk4_sensitivities, _bspline_numba.bases,
+               _bspline_numba.arm_derivatives)
     before = [len(k.signatures) for k in kernels]
     assert all(before)
     lib = load_library()
