@@ -415,23 +415,42 @@ def _plan_task(library, task, progress, n_random, options, workers) -> Plan:
     obj = library.objects[task.object]
     problem, relaxed = make_problems(library.arm, obj, task, options)
     t_start = time.perf_counter()
+    spec = pickle.dumps((library.arm, obj, task, options))
+
+    def run_batch(batch, offset):  # the records of starts offset, offset + 1, ...
+        shown = None if progress is None else (
+            lambda run: progress({**run, "start": run["start"] + offset}))
+        if workers > 1 and len(batch) > 1:
+            runs = run_starts(lambda i: run_start(problem, relaxed, i, *batch[i]), spec, batch,
+                              workers, shown)
+        else:
+            runs = []
+            for i, (kind, z0) in enumerate(batch):
+                runs.append(run_start(problem, relaxed, i, kind, z0))
+                if shown is not None:
+                    shown(runs[-1])
+        for run in runs:
+            run["start"] += offset
+        return runs
+
+    # a first batch of starts; while none is feasible, up to retry_batches more of
+    # n_random random ones each (the next draws of the same seeded stream)
     starts = initial_guesses(problem, n_random=n_random)
-    if workers > 1 and len(starts) > 1:
-        runs = run_starts(lambda i: run_start(problem, relaxed, i, *starts[i]),
-                          pickle.dumps((library.arm, obj, task, options)), starts, workers,
-                          progress)
-    else:
-        runs = []
-        for i, (kind, z0) in enumerate(starts):
-            runs.append(run_start(problem, relaxed, i, kind, z0))
-            if progress is not None:
-                progress(runs[-1])
+    runs = run_batch(starts, 0)
+    batches = 1
+    while (not any(r["feasible"] for r in runs) and n_random > 0
+           and batches <= problem.opts["retry_batches"]):
+        more = initial_guesses(problem, n_random=n_random * (batches + 1))[len(starts):]
+        runs += run_batch(more, len(starts))
+        starts += more
+        batches += 1
     best = None
     for run in runs:  # the first of the lowest objectives among the feasible starts
         if run["feasible"] and (best is None or run["objective"] < best["objective"]):
             best = run
     elapsed = time.perf_counter() - t_start
     solver = {"starts": len(runs), "feasible_starts": sum(r["feasible"] for r in runs),
+              "batches": batches,
               "time": elapsed,
               "iterations": int(sum(r["iterations"] for r in runs)),
               "evaluations": int(sum(r["evaluations"] for r in runs)),

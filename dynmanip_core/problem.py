@@ -83,6 +83,9 @@ PLANNER_DEFAULTS = {
     #                          fell by less than stall_violation (relative).  Runs that
     #                          wander cost the multi-start most of its time
     #                          (docs/design-notes.md, "Robust SQP")
+    "retry_batches": 1,  # when no start of a multi-start is feasible, up to this many more
+    #                      batches of n_random random starts each (the next draws of the
+    #                      same seeded stream), until one is (0: none)
     "stall_ftol": 1e-6,
     "stall_violation": 0.01,
     "restore_tol": None,  # stop the feasibility restoration once every NLP row is within

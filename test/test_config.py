@@ -429,6 +429,8 @@ BAD = [
      "tasks.carry.planner.roll_min_rate", r"must not be negative, got -1\.0"),
     ("planner-stall-zero", "tasks", put(CARRY + ".planner", {"stall_iterations": 0}),
      "tasks.carry.planner.stall_iterations", r"must be at least 1, got 0"),
+    ("planner-retry-negative", "tasks", put(CARRY + ".planner", {"retry_batches": -1}),
+     "tasks.carry.planner.retry_batches", r"must be at least 0, got -1"),
     ("unknown-task-key", "tasks", put(CARRY + ".speed", 1.0),
      "tasks.carry.speed", r"unknown key 'speed' \(allowed: .*description.*samples\)"),
     ("missing-initial", "tasks", drop(CARRY + ".initial"),

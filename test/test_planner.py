@@ -781,6 +781,27 @@ def test_a_stalled_infeasible_run_goes_on_to_the_next_round():
     assert both["iterations"] > run["iterations"]
 
 
+def test_no_feasible_start_brings_retry_batches_of_random_starts():
+    # the throw's catch 1.2 m from the palm it leaves: no start is feasible, so the planner
+    # draws retry_batches more batches of n_random random starts (the same seeded stream
+    # continued), numbered on from the first batch, before it gives up
+    shown = []
+    p = plan(LIB, "throw", {"goal.surface": "top", "goal.s": 0.05}, n_random=2, cache=False,
+             progress=lambda run: shown.append((run["start"], run["kind"])),
+             options={"retry_batches": 2})
+    first = initial_guesses(build("throw"), n_random=2)
+    assert not p.success and p.solver["batches"] == 3
+    assert p.solver["starts"] == len(first) + 4
+    assert shown == [(i, "shaped" if i < len(first) - 2 else "random")
+                     for i in range(len(first) + 4)]
+    assert [r["start"] for r in p.solver["runs"]] == list(range(len(first) + 4))
+    again = plan(LIB, "throw", {"goal.surface": "top", "goal.s": 0.05}, n_random=2,
+                 cache=False, options={"retry_batches": 0})
+    assert again.solver["batches"] == 1 and again.solver["starts"] == len(first)
+    # a feasible first batch draws no more
+    assert plan(LIB, "carry", n_random=1).solver["batches"] == 1
+
+
 UNREACHABLE = [
     # (task, overrides, a constraint the failure message must name)
     ("carry", {"theta_end": (3.5, 3.5)}, "end_angle"),  # beyond the joint limit, 3 rad
