@@ -31,25 +31,12 @@ import numpy as np
 
 from ._roll_numba import _fma
 
-# Rows: power of tau (1, tau, tau^2, tau^3); columns: the four basis functions B0..B3
-# (the same table as dynmanip_core.bspline._POWER_COEFFS).
-PC = np.array([
-    [1.0, 4.0, 1.0, 0.0],
-    [-3.0, 0.0, 3.0, 0.0],
-    [3.0, -6.0, 3.0, 0.0],
-    [-1.0, 3.0, -3.0, 1.0],
-]) / 6.0
-# d^k/dtau^k tau^p = DC[k, p] tau^(p - k) for p >= k (dynmanip_core.bspline._DERIV_COEFFS)
-DC = np.array([[1.0, 1.0, 1.0, 1.0],
-               [0.0, 1.0, 2.0, 3.0],
-               [0.0, 0.0, 2.0, 6.0],
-               [0.0, 0.0, 0.0, 6.0]])
-
-
 @numba.njit(cache=True)
 def bases(t, T, M, K, orders, PC, DC):
     """Basis matrices B (len(orders), n, K): d^k theta/dt^k (t_i) = B[a, i] @ knots for
-    k = orders[a]; each row's four nonzeros sit at the columns j .. j + 3 of its segment j."""
+    k = orders[a]; each row's four nonzeros sit at the columns j .. j + 3 of its segment j.
+    PC: the power coefficients (power of tau, basis function); DC[k, p]: d^k/dtau^k tau^p =
+    DC[k, p] tau^(p - k) (:mod:`dynmanip_core.bspline`'s tables)."""
     n = t.shape[0]
     no = orders.shape[0]
     B = np.zeros((no, n, K))

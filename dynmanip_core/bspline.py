@@ -35,6 +35,7 @@ _POWER_COEFFS = np.array([
 _DERIV_COEFFS = tuple(tuple(float(np.prod(np.arange(p - k + 1, p + 1))) if k > 0 else 1.0
                             for p in range(4)) for k in range(4))
 
+_DERIV_ARRAY = np.array(_DERIV_COEFFS)  # (k, p), 0 where p < k: the compiled kernel's table
 _ARANGE4 = np.arange(4)
 _ORDER_TABLES: dict = {}
 _ROW_STARTS: dict = {}
@@ -134,7 +135,7 @@ class UniformCubicBSpline:
         k = _kernels()
         t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))
         return k.bases(t, float(T), self.n_segments, self.n_knots, _orders_array(orders),
-                       k.PC, k.DC)
+                       _POWER_COEFFS, _DERIV_ARRAY)
 
     def _bases_reference(self, t, T: float, orders=(0, 1, 2)) -> list:
         """The numpy implementation of :meth:`bases`, kept as its reference
