@@ -57,9 +57,9 @@ def _serve(conn, config_dir):
     try:
         from .config import load_library
         from .planner import plan
-        from .roll import warm_up
+        from .problem import warm_up
         library = load_library(config_dir)
-        warm_up()  # the compiled roll kernels, before the first request rather than in it
+        warm_up()  # the compiled kernels, before the first request rather than in it
     except Exception as exc:
         conn.send(("error", type(exc).__name__, str(exc), traceback.format_exc()))
         return

@@ -15,7 +15,10 @@ Derivatives are exact:
   (:func:`dynmanip_core.roll.integrate_roll`);
 * through each per-sample function of a handful of scalars (the arm state, psi, mu, the
   release state) by complex-step differentiation, which is exact to rounding because no
-  difference is taken (f'(x) = Im f(x + i h) / h with h = 1e-30).
+  difference is taken (f'(x) = Im f(x + i h) / h with h = 1e-30).  The grasp, roll and
+  roll-landing functions run compiled (numba, :mod:`dynmanip_core._sample_numba`), with the
+  numbers of their numpy reference functions and :func:`complex_step` to the last bit
+  (``COMPILED_SAMPLES``).
 
 One evaluation computes every block at an iterate and is memoised, so objective,
 constraints and their Jacobians share it.  Where a solver asks for values alone (SLSQP's
@@ -37,6 +40,10 @@ from .contact import edge_contact, flush_angle, pose_on_surface, roll_bounds
 from .model import GRAVITY, Arm, CatchGoal, RigidObject, StateGoal, Task
 
 CS_H = 1e-30
+#: evaluate the grasp, roll and roll-landing blocks' per-sample mechanics with the compiled
+#: kernels of :mod:`dynmanip_core._sample_numba` (False: with their numpy reference functions
+#: and :func:`complex_step`; the same numbers to the last bit, test/test_sample_kernels.py)
+COMPILED_SAMPLES = True
 SETTLE_FRACTIONS = tuple(np.linspace(0.0, 0.999, 9)[1:])  # of the way to the flush edge
 DEFAULT_DURATIONS = {"g1": (0.05, 1.5), "roll": (0.03, 1.0), "g2": (0.05, 1.5),
                      "flight": (0.08, 1.2)}
@@ -125,6 +132,37 @@ def complex_step(fun, inputs, n_out_axis_first=True, values_only=False):
 
 
 _PERTURBATIONS: dict = {}
+_kernels = None  # dynmanip_core._sample_numba, imported by the first block evaluation
+
+
+def _sample_kernels():
+    global _kernels
+    if _kernels is None:
+        from . import _sample_numba
+        _kernels = _sample_numba
+    return _kernels
+
+
+def warm_up():
+    """Load the planner's compiled kernels now: those of the grasp, roll and roll-landing
+    blocks (:mod:`dynmanip_core._sample_numba`) for every type signature the NLP passes
+    them, and the roll's RK4 (:func:`dynmanip_core.roll.warm_up`), from numba's cache or by
+    compiling them (once per machine and source change), so that the first evaluation of a
+    process costs no more than the next.  The planner's worker process calls it as it
+    starts, before the first request."""
+    from .roll import warm_up as warm_up_roll
+    warm_up_roll()
+    k = _sample_kernels()
+    u = np.ones((4, 7))[:3]  # a grasp's arm samples: rows of (4, m), C-contiguous
+    y = np.ones((4, 2))  # the roll's states from RK4, psi and dpsi its strided columns
+    vl, verts, obst = np.ones(4), np.ones((4, 2)), np.ones((1, 8))
+    for full in (False, True):
+        for uu in (u, u[:, -1:]):  # a grasp phase; the roll onset, its last sample (a view)
+            k.grasp_rows(uu, 1.0, np.ones(len(k.GRASP_PARAMS)), vl, vl, obst, CS_H, full)
+        k.roll_rows(u[:, ::2], y[:, 0], y[:, 1], 1.0, np.ones(len(k.ROLL_PARAMS)), verts,
+                    obst, CS_H, full)  # the roll's samples: every other half-step, views
+        k.landing_rows(1.0, 1.0, 1.0, 1.0, 1.0, 1.0, np.ones(len(k.LANDING_PARAMS)), CS_H,
+                       full)
 
 
 def _perturbation(nk, i, shape):
@@ -591,7 +629,29 @@ class ManipulationProblem:
         ax = (slice(None),) + (None,) * np.ndim(th)
         return VLX[ax] + zero, VLY[ax] + zero
 
+    def _obstacle_table(self):
+        """The task's obstacles as rows (a0, a1, tx, ty, nx, ny, L, thickness) for the
+        compiled kernels (the constants of :meth:`_obstacle_terms`, computed as it does)."""
+        rows = []
+        for ob in self.task.obstacles:
+            a, b = np.asarray(ob.start, float), np.asarray(ob.end, float)
+            L = float(np.hypot(*(b - a)))
+            tx, ty = (b - a) / L
+            nx, ny = -ty, tx
+            rows.append((a[0], a[1], tx, ty, nx, ny, L, ob.thickness))
+        return np.array(rows, dtype=float).reshape(-1, 8)
+
+    def _grasp_vertices(self, g):
+        """The object's vertices in link axes while grasped as ``g``: x (nv,), y (nv,)."""
+        c = g["c_L"]
+        cp, sp = np.cos(g["phi_L"]), np.sin(g["phi_L"])
+        VL = [(c[0] + cp * v[0] - sp * v[1], c[1] + sp * v[0] + cp * v[1])
+              for v in self.obj.vertices]
+        return np.array([x for x, _ in VL]), np.array([y for _, y in VL])
+
     def _grasp_sample(self, g):
+        """Complex-safe (theta, dtheta, ddtheta, mu) -> the grasp rows of a sample: the
+        reference of :meth:`_grasp_kernel`."""
         obj, arm, opts = self.obj, self.arm, self.opts
         m, I = obj.mass, obj.inertia
         c = g["c_L"]
@@ -599,11 +659,7 @@ class ManipulationProblem:
         t_s, n_s = self.surface.tangent, self.surface.normal
         tau_lim = opts["torque_fraction"] * arm.motor.peak_torque - arm.motor.coulomb
         mg = m * GRAVITY
-        cp, sp = np.cos(g["phi_L"]), np.sin(g["phi_L"])
-        VL = [(c[0] + cp * v[0] - sp * v[1], c[1] + sp * v[0] + cp * v[1])
-              for v in obj.vertices]
-        VLX = np.array([x for x, _ in VL])
-        VLY = np.array([y for _, y in VL])
+        VLX, VLY = self._grasp_vertices(g)
 
         def fun(th, dth, ddth, mu):
             mu = mu * (1.0 - self.opts["friction_reserve"])
@@ -626,7 +682,31 @@ class ManipulationProblem:
                                if self.task.obstacles else []))
         return fun
 
+    def _grasp_kernel(self, g):
+        """The compiled twin of :meth:`_grasp_sample` with :func:`complex_step`
+        (:func:`dynmanip_core._sample_numba.grasp_rows`): (u (3, p), mu, values_only) ->
+        values (m, p) and partials (m, p, 4) w.r.t. (theta, dtheta, ddtheta, mu), or None."""
+        obj, arm, opts = self.obj, self.arm, self.opts
+        m = obj.mass
+        c, q1 = g["c_L"], g["q1"]
+        t_s, n_s = self.surface.tangent, self.surface.normal
+        tau_lim = opts["torque_fraction"] * arm.motor.peak_torque - arm.motor.coulomb
+        par = np.array([1.0 - opts["friction_reserve"], c[0], c[1], t_s[0], t_s[1], n_s[0],
+                        n_s[1], m, obj.inertia, q1[0], q1[1], g["length"], arm.inertia,
+                        arm.motor.viscous, tau_lim, m * GRAVITY, arm.motor.peak_torque,
+                        GRAVITY, opts["clearance_scale"]], dtype=float)
+        VLX, VLY = (np.array(x, dtype=float) for x in self._grasp_vertices(g))
+        obst = self._obstacle_table()
+
+        def run(u, mu, values_only):
+            vals, parts = _sample_kernels().grasp_rows(u, mu, par, VLX, VLY, obst, CS_H,
+                                                       not values_only)
+            return vals, None if values_only else parts.transpose(0, 2, 1)
+        return run
+
     def _roll_sample(self):
+        """Complex-safe (theta, dtheta, ddtheta, psi, dpsi, mu) -> the roll rows of a sample:
+        the reference of :meth:`_roll_kernel`."""
         obj, arm, opts = self.obj, self.arm, self.opts
         m, rho = obj.mass, obj.rho
         P, v = self.roll["P"], self.roll["v_B"]
@@ -668,6 +748,31 @@ class ManipulationProblem:
                                else []))
         return fun
 
+    def _roll_kernel(self):
+        """The compiled twin of :meth:`_roll_sample` with :func:`complex_step`
+        (:func:`dynmanip_core._sample_numba.roll_rows`): (u (3, p), psi, dpsi, mu,
+        values_only) -> values (m, p) and partials (m, p, 6) w.r.t. (theta, dtheta, ddtheta,
+        psi, dpsi, mu), or None."""
+        obj, arm, opts = self.obj, self.arm, self.opts
+        m, rho = obj.mass, obj.rho
+        P, v = self.roll["P"], self.roll["v_B"]
+        t_s, n_s = self.surface.tangent, self.surface.normal
+        tau_lim = opts["torque_fraction"] * arm.motor.peak_torque - arm.motor.coulomb
+        par = np.array([1.0 - opts["friction_reserve"], self.surface.angle, v[0], v[1], P[0],
+                        P[1], rho ** 2 + float(v @ v), m, t_s[0], t_s[1], n_s[0], n_s[1],
+                        arm.inertia, arm.motor.viscous, m * rho ** 2, tau_lim,
+                        arm.motor.peak_torque, m * GRAVITY, opts["cone_margin"],
+                        self.roll["lo"], self.roll["hi"], GRAVITY, opts["clearance_scale"]],
+                       dtype=float)
+        verts = np.array(obj.vertices, dtype=float)  # a writeable copy: one numba signature
+        obst = self._obstacle_table()
+
+        def run(u, psi, dpsi, mu, values_only):
+            vals, parts = _sample_kernels().roll_rows(u, psi, dpsi, mu, par, verts, obst, CS_H,
+                                                      not values_only)
+            return vals, None if values_only else parts.transpose(0, 2, 1)
+        return run
+
     # ------------------------------------------------------------------ add_* blocks
     def add_initial_state(self):
         task = self.task
@@ -706,13 +811,17 @@ class ManipulationProblem:
     def add_grasp(self, key):
         g = self.geom[key]
         sample = self._grasp_sample(g)
+        kernel = self._grasp_kernel(g)
 
         def fun(it):
             ph = it["phase"][key]
             u = ph["u"]
-            mu = np.full(u.shape[1], float(it["mu"]))
-            vals, parts = complex_step(sample, [u[0], u[1], u[2], mu],
-                                       values_only=it["values_only"])  # (6, p), (6, p, 4)
+            if COMPILED_SAMPLES:
+                vals, parts = kernel(u, float(it["mu"]), it["values_only"])
+            else:
+                mu = np.full(u.shape[1], float(it["mu"]))
+                vals, parts = complex_step(sample, [u[0], u[1], u[2], mu],
+                                           values_only=it["values_only"])  # (6, p), (6, p, 4)
             vals = vals - margins
             if parts is None:
                 return vals.reshape(-1), None
@@ -735,10 +844,10 @@ class ManipulationProblem:
         block = self._add(Block(f"grasp[{key}]", "ineq", (6 + n_obs) * self.p,
                                 "m g (cone: f1n, f2n, mu Fn -+ Ft); peak torque", key), fun)
         if key == "g1" and "roll" in self.contact_phases and self.opts["roll_exact_onset"]:
-            return block, self._add_roll_onset(sample)
+            return block, self._add_roll_onset(sample, kernel)
         return block
 
-    def _add_roll_onset(self, sample):
+    def _add_roll_onset(self, sample, kernel):
         """The exact roll onset (planner option ``roll_exact_onset``): at the end of g1 the
         normal force at the end of the edge that lifts is zero, f_lift(t_roll) / (m g) = 0.
 
@@ -753,9 +862,12 @@ class ManipulationProblem:
         def fun(it):
             ph = it["phase"]["g1"]
             u = ph["u"][:, -1:]
-            mu = np.full(1, float(it["mu"]))
-            vals, parts = complex_step(sample, [u[0], u[1], u[2], mu],
-                                       values_only=it["values_only"])
+            if COMPILED_SAMPLES:
+                vals, parts = kernel(u, float(it["mu"]), it["values_only"])
+            else:
+                mu = np.full(1, float(it["mu"]))
+                vals, parts = complex_step(sample, [u[0], u[1], u[2], mu],
+                                           values_only=it["values_only"])
             if parts is None:
                 return vals[lift], None
             jac = parts[lift, 0, :3] @ ph["du"][:, -1]
@@ -824,10 +936,7 @@ class ManipulationProblem:
         v_B = self.roll["v_B"]
         P = self.roll["P"]
         beta = surf.angle
-        sense = float(np.sign(self.roll["psi_goal"] - self.roll["psi0"]))
-        r_flat = float(np.hypot(*w_B))  # |c - w|, the same at every psi
-        scale = m * GRAVITY * r_flat
-        keep = 1.0 - self.opts["tip_on_margin"]
+        sense, keep, scale = self._tip_on_constants(w_B)
 
         def row(th, dth, ddth, psi, dpsi):
             c, s_ = np.cos(beta + psi), np.sin(beta + psi)
@@ -845,16 +954,79 @@ class ManipulationProblem:
             return (keep * barrier - ke) / scale
         return row
 
+    def _tip_on_constants(self, w_B):
+        """The tip-on row's (sense of the roll, 1 - tip_on_margin, scale m g |c - w|)."""
+        sense = float(np.sign(self.roll["psi_goal"] - self.roll["psi0"]))
+        r_flat = float(np.hypot(*w_B))  # |c - w|, the same at every psi
+        return sense, 1.0 - self.opts["tip_on_margin"], self.obj.mass * GRAVITY * r_flat
+
+    def _landing_sample(self, w_B, tip_on):
+        """Complex-safe (theta, dtheta, ddtheta, psi, dpsi, mu) -> the rows of a roll's
+        landing as the far vertex w (body axes ``w_B``) strikes: its sticking impulse in the
+        friction cone, then the row ``tip_on`` (:meth:`_tip_on_row`) unless None.  The
+        reference of :meth:`_landing_kernel`.
+
+        A plastic impact at w that sticks needs its impulse J = -K^-1 v_w inside the
+        friction cone, K = I2/m + perp(r_w) perp(r_w)^T / I: else the landing slides (the
+        paper leaves this impact out of its model)."""
+        obj, surf = self.obj, self.surface
+        v_B = self.roll["v_B"]
+        beta = surf.angle
+        m, I = obj.mass, obj.inertia
+        t_s, n_s = surf.tangent, surf.normal
+        e = self.opts["cone_margin"]
+
+        def landing(th, dth, ddth, psi, dpsi, mu):
+            mu = mu * (1.0 - self.opts["friction_reserve"])
+            c, s_ = np.cos(beta + psi), np.sin(beta + psi)
+            rvx, rvy = c * v_B[0] - s_ * v_B[1], s_ * v_B[0] + c * v_B[1]  # CM -> pin
+            rwx, rwy = c * w_B[0] - s_ * w_B[1], s_ * w_B[0] + c * w_B[1]  # CM -> w
+            vx, vy = dpsi * rvy, -dpsi * rvx  # CM velocity relative to the arm: w x (c - P)
+            vwx, vwy = vx - dpsi * rwy, vy + dpsi * rwx
+            Jx, Jy = sticking_impulse(rwx, rwy, vwx, vwy, m, I)
+            Jn = Jx * n_s[0] + Jy * n_s[1]
+            Jt = Jx * t_s[0] + Jy * t_s[1]
+            rows = [(mu * Jn - Jt) / m - e, (mu * Jn + Jt) / m - e]
+            if tip_on is not None:
+                rows.append(tip_on(th, dth, ddth, psi, dpsi))
+            return np.stack(rows)
+        return landing
+
+    def _landing_kernel(self, w_B, tip_on):
+        """The compiled twin of :meth:`_landing_sample` with :func:`complex_step`
+        (:func:`dynmanip_core._sample_numba.landing_rows`; ``tip_on``: whether the tip-on row
+        is there): (theta, dtheta, ddtheta, psi, dpsi, mu, values_only), scalars, -> values
+        (m,) and partials (m, 6), or None."""
+        obj, surf, opts = self.obj, self.surface, self.opts
+        v_B, P = self.roll["v_B"], self.roll["P"]
+        t_s, n_s = surf.tangent, surf.normal
+        sense, keep, scale = self._tip_on_constants(w_B)
+        par = np.array([1.0 - opts["friction_reserve"], surf.angle, v_B[0], v_B[1], w_B[0],
+                        w_B[1], obj.mass, obj.inertia, t_s[0], t_s[1], n_s[0], n_s[1],
+                        opts["cone_margin"], 1.0 if tip_on else 0.0, P[0], P[1], GRAVITY,
+                        sense, keep, scale], dtype=float)
+
+        def run(th, dth, ddth, psi, dpsi, mu, values_only):
+            vals, parts = _sample_kernels().landing_rows(th, dth, ddth, psi, dpsi, mu, par,
+                                                         CS_H, not values_only)
+            return vals, None if values_only else parts
+        return run
+
     def add_roll(self):
         sample = self._roll_sample()
+        roll_kernel = self._roll_kernel()
         psi_goal = self.roll["psi_goal"]
 
         def fun(it):
             ph = it["phase"]["roll"]
             u = ph["u"]
-            mu = np.full(u.shape[1], float(it["mu"]))
-            vals, parts = complex_step(sample, [u[0], u[1], u[2], ph["psi"], ph["dpsi"], mu],
-                                       values_only=it["values_only"])
+            if COMPILED_SAMPLES:
+                vals, parts = roll_kernel(u, ph["psi"], ph["dpsi"], float(it["mu"]),
+                                          it["values_only"])
+            else:
+                mu = np.full(u.shape[1], float(it["mu"]))
+                vals, parts = complex_step(sample, [u[0], u[1], u[2], ph["psi"], ph["dpsi"],
+                                                    mu], values_only=it["values_only"])
             # cone and torque at every sample; psi bounds at interior samples only
             keep = np.ones(vals.shape, dtype=bool)
             keep[4:6, 0] = False
@@ -875,53 +1047,39 @@ class ManipulationProblem:
             return (ineq,) + rate
 
         # The landing edge's far vertex w strikes the arm (relative to which the object turns
-        # at dpsi about the pin P).  A plastic impact at w that sticks needs its impulse
-        # J = -K^-1 v_w inside the friction cone, K = I2/m + perp(r_w) perp(r_w)^T / I: else
-        # the landing slides (the paper leaves this impact out of its model).  After it, the
-        # object must not tip on over w (see :meth:`_tip_on_row`).
-        obj, surf = self.obj, self.surface
+        # at dpsi about the pin P); the impact must stick (:meth:`_landing_sample`), and
+        # after it the object must not tip on over w (see :meth:`_tip_on_row`).
         w_B = self._far_vertex()
-        v_B = self.roll["v_B"]
-        beta = surf.angle
-        m, I = obj.mass, obj.inertia
-        t_s, n_s = surf.tangent, surf.normal
-        e = self.opts["cone_margin"]
         tip_on = self._tip_on_row(w_B) if self.landing_can_tip_on() else None
-
-        def landing(th, dth, ddth, psi, dpsi, mu):
-            mu = mu * (1.0 - self.opts["friction_reserve"])
-            c, s_ = np.cos(beta + psi), np.sin(beta + psi)
-            rvx, rvy = c * v_B[0] - s_ * v_B[1], s_ * v_B[0] + c * v_B[1]  # CM -> pin
-            rwx, rwy = c * w_B[0] - s_ * w_B[1], s_ * w_B[0] + c * w_B[1]  # CM -> w
-            vx, vy = dpsi * rvy, -dpsi * rvx  # CM velocity relative to the arm: w x (c - P)
-            vwx, vwy = vx - dpsi * rwy, vy + dpsi * rwx
-            Jx, Jy = sticking_impulse(rwx, rwy, vwx, vwy, m, I)
-            Jn = Jx * n_s[0] + Jy * n_s[1]
-            Jt = Jx * t_s[0] + Jy * t_s[1]
-            rows = [(mu * Jn - Jt) / m - e, (mu * Jn + Jt) / m - e]
-            if tip_on is not None:
-                rows.append(tip_on(th, dth, ddth, psi, dpsi))
-            return np.stack(rows)
+        landing = self._landing_sample(w_B, tip_on)
+        land_kernel = self._landing_kernel(w_B, tip_on is not None)
 
         def fun_land(it):
             ph = it["phase"]["roll"]
             u = ph["u"]
-            vals, parts = complex_step(landing, [np.array([u[0, -1]]), np.array([u[1, -1]]),
-                                                 np.array([u[2, -1]]),
-                                                 np.array([ph["psi"][-1]]),
-                                                 np.array([ph["dpsi"][-1]]),
-                                                 np.array([float(it["mu"])])],
-                                       values_only=it["values_only"])
+            if COMPILED_SAMPLES:
+                vals, parts = land_kernel(float(u[0, -1]), float(u[1, -1]), float(u[2, -1]),
+                                          float(ph["psi"][-1]), float(ph["dpsi"][-1]),
+                                          float(it["mu"]), it["values_only"])  # (m,), (m, 6)
+            else:
+                vals, parts = complex_step(landing, [np.array([u[0, -1]]),
+                                                     np.array([u[1, -1]]),
+                                                     np.array([u[2, -1]]),
+                                                     np.array([ph["psi"][-1]]),
+                                                     np.array([ph["dpsi"][-1]]),
+                                                     np.array([float(it["mu"])])],
+                                           values_only=it["values_only"])
+                vals, parts = vals[:, 0], None if parts is None else parts[:, 0]
             if parts is None:
-                return vals[:, 0], None
+                return vals, None
             # the arm state at the roll's end (through the B-spline), psi and dpsi there
             # (through the RK4 sensitivities), mu
-            jac = parts[:, 0, 0:3] @ ph["du"][:, -1] \
-                + parts[:, 0, 3:4] * ph["dpsi_dz"][-1][None] \
-                + parts[:, 0, 4:5] * ph["ddpsi_dz"][-1][None]
+            jac = parts[:, 0:3] @ ph["du"][:, -1] \
+                + parts[:, 3:4] * ph["dpsi_dz"][-1][None] \
+                + parts[:, 4:5] * ph["ddpsi_dz"][-1][None]
             if self.mu_free:
-                jac[:, self.i_mu] += parts[:, 0, 5]
-            return vals[:, 0], jac
+                jac[:, self.i_mu] += parts[:, 5]
+            return vals, jac
         land = self._add(Block("roll_landing", "ineq", 2 if tip_on is None else 3,
                                "m/s (impulse / m); m g |c - w| (tip-on energy)", "roll"),
                          fun_land)
