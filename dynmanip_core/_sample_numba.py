@@ -19,12 +19,12 @@ partials are the reference's to the last bit (``test/test_sample_kernels.py`` ch
 
 * ``a * b`` of two complex arrays: numpy's SIMD loop (AVX2 with FMA, the X86_V3 dispatch
   target) rounds it as (fma(a.re, b.re, -(a.im b.im)), fma(a.re, b.im, a.im b.re));
-  :func:`_mul` does the same with LLVM's ``llvm.fma`` (a single rounding on every CPU). A
-  real scalar times a complex array scales both parts (:func:`_scale`); ``x ** 2`` is
-  ``x * x``;
+  :func:`_mul` does the same with LLVM's ``llvm.fma`` (a single rounding on every CPU). A real
+  scalar c is the complex (c, 0), on its side of the product (:func:`_mulr`, :func:`_rmul`):
+  then signed zeros come out as in numpy too; ``x ** 2`` is ``x * x``;
 * ``a / b``: Smith's algorithm with the reciprocal of the scaled divisor, as numpy's loop
-  (:func:`_div`); a division by a real scalar multiplies both parts by its reciprocal
-  (:func:`_divr`), so ``x / D`` is ``x * (1 / D)``, not ``x / D``, in the values too;
+  (:func:`_div`); a division by a real scalar D (:func:`_divr`) is in effect a
+  multiplication by 1 / D, not a division, in the values too;
 * ``sin``, ``cos``, ``sqrt`` of a complex number: glibc's ``csin``, ``ccos`` and ``csqrt``
   (numpy calls them), written out in :func:`_sincos` and :func:`_sqrt` with the libm
   functions they use;
@@ -84,6 +84,8 @@ def _fma(typingctx, a, b, c):
 
 
 # complex numbers as (re, im) pairs, rounded as numpy rounds them ---------------------------
+# A real operand c of the reference is numpy's complex (c, 0): the helpers with an r take it
+# on the side it stands in the reference's expression, so that signed zeros come out as there.
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _add(a, b):
     return (a[0] + b[0], a[1] + b[1])
@@ -102,25 +104,19 @@ def _neg(a):
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _radd(c, a):
     """c + a, c real."""
-    return (c + a[0], a[1])
+    return (c + a[0], 0.0 + a[1])
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _rsub(c, a):
     """c - a, c real."""
-    return (c - a[0], -a[1])
+    return (c - a[0], 0.0 - a[1])
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _subr(a, c):
     """a - c, c real."""
-    return (a[0] - c, a[1])
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def _scale(a, c):
-    """a * c (or c * a), c real."""
-    return (a[0] * c, a[1] * c)
+    return (a[0] - c, a[1] - 0.0)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -130,15 +126,21 @@ def _mul(a, b):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _divr(a, c):
-    """a / c, c real: numpy's complex division by (c, 0), a multiplication by 1 / c."""
-    scl = 1.0 / c
-    return (a[0] * scl, a[1] * scl)
+def _mulr(a, c):
+    """a * c, c real."""
+    return _mul(a, (c, 0.0))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _rmul(c, a):
+    """c * a, c real."""
+    return _mul((c, 0.0), a)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _div(a, b):
-    """a / b: Smith's algorithm, as numpy's complex division loop."""
+    """a / b: Smith's algorithm with the reciprocal of the scaled divisor, as numpy's
+    complex division loop."""
     ar, ai, br, bi = a[0], a[1], b[0], b[1]
     abr, abi = abs(br), abs(bi)
     if abr >= abi:
@@ -150,6 +152,12 @@ def _div(a, b):
     rat = br / bi
     scl = 1.0 / (bi + br * rat)
     return ((ar * rat + ai) * scl, (ai * rat - ar) * scl)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _divr(a, c):
+    """a / c, c real: a / (c, 0), in effect a multiplication by 1 / c."""
+    return _div(a, (c, 0.0))
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -178,7 +186,7 @@ def _hyperbolic(h):
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _sqrt(a):
     """glibc's csqrt for a finite argument of positive real part (the planner's squared
-    norms), and the real sqrt where the imaginary part is zero; NaN otherwise."""
+    norms), or of zero imaginary part and non-negative real part; NaN otherwise."""
     x, y = a[0], a[1]
     if y == 0.0 and x >= 0.0:
         return (math.sqrt(x), y)
@@ -196,9 +204,9 @@ def _put(out, r, a):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _obstacle_row(ct, st, vx, vy, ob, inv_scale):
-    """The lowest vertex over obstacle ``ob`` (a row of ``obst``): its height times
-    ``inv_scale``, or 1 where none is over it (``ManipulationProblem._obstacle_terms``; the
+def _obstacle_row(ct, st, vx, vy, ob, scale):
+    """The lowest vertex over obstacle ``ob`` (a row of ``obst``): its height over
+    ``scale``, or 1 where none is over it (``ManipulationProblem._obstacle_terms``; the
     minimum by real part, the first smallest or the first NaN, as ``_cmin``). ct, st: cos and
     sin of theta; vx, vy (nv, 2): the vertices' link-frame coordinates as pairs."""
     a0, a1, tx, ty, nx, ny, L, thick = ob[0], ob[1], ob[2], ob[3], ob[4], ob[5], ob[6], ob[7]
@@ -208,12 +216,12 @@ def _obstacle_row(ct, st, vx, vy, ob, inv_scale):
         py = (vy[q, 0], vy[q, 1])
         wx = _subr(_sub(_mul(ct, px), _mul(st, py)), a0)
         wy = _subr(_add(_mul(st, px), _mul(ct, py)), a1)
-        along = _add(_scale(wx, tx), _scale(wy, ty))
-        height = _add(_scale(wx, nx), _scale(wy, ny))
+        along = _add(_mulr(wx, tx), _mulr(wy, ty))
+        height = _add(_mulr(wx, nx), _mulr(wy, ny))
         if along[0] >= 0 and along[0] <= L and height[0] > -thick:
-            cand = (height[0] * inv_scale, height[1] * inv_scale)
+            cand = _divr(height, scale)
         else:
-            cand = (1.0, 0.0)
+            cand = _radd(1.0, _rmul(0.0, height))
         if q == 0:
             best = cand
         elif not (best[0] != best[0]) and (cand[0] < best[0] or cand[0] != cand[0]):
@@ -245,42 +253,42 @@ def grasp_rows(u, mu, par, vlx, vly, obst, h, full):
     vals = np.empty((nr, p))
     parts = np.empty((nr, 4 if full else 0, p))
     row = np.empty((nr, 2))
-    vx = np.zeros((nv, 2))  # the fixed vertices, as pairs (x + 0 theta)
-    vy = np.zeros((nv, 2))
-    for q in range(nv):
-        vx[q, 0] = vlx[q]
-        vy[q, 0] = vly[q]
-    inv_mg, inv_L, inv_peak, inv_clear = 1.0 / mg, 1.0 / L, 1.0 / peak, 1.0 / clear
+    vx = np.empty((nv, 2))
+    vy = np.empty((nv, 2))
     hyp = _hyperbolic(h)
     for i in range(p):
-        s_th, c_th = math.sin(u[0, i]), math.cos(u[0, i])
+        x_th = u[0, i] + 0.0  # the real parts of x + (0 or i h), as complex_step's
+        s_th, c_th = math.sin(x_th), math.cos(x_th)
         for j in range(nk):
-            th = (u[0, i], h if j == 0 else 0.0)
-            dth = (u[1, i], h if j == 1 else 0.0)
-            ddth = (u[2, i], h if j == 2 else 0.0)
-            mu_ = _scale((mu, h if j == 3 else 0.0), keep_mu)
+            th = (x_th, h if j == 0 else 0.0)
+            dth = (u[1, i] + 0.0, h if j == 1 else 0.0)
+            ddth = (u[2, i] + 0.0, h if j == 2 else 0.0)
+            mu_ = _mulr((mu + 0.0, h if j == 3 else 0.0), keep_mu)
             st, ct = _sincos(th, s_th, c_th, hyp)
             dth2 = _mul(dth, dth)
-            ax = _add(_sub(_scale(_neg(ddth), c1), _scale(dth2, c0)), _scale(st, G))
-            ay = _add(_sub(_scale(ddth, c0), _scale(dth2, c1)), _scale(ct, G))
-            Fx, Fy = _scale(ax, m), _scale(ay, m)
-            Ft = _add(_scale(Fx, t0), _scale(Fy, t1))
-            Fn = _add(_scale(Fx, n0), _scale(Fy, n1))
-            Ia = _scale(ddth, I)
-            f2n = _sub(Ia, _sub(_scale(Fn, q10), _scale(Ft, q11)))
-            f2n = (f2n[0] * inv_L, f2n[1] * inv_L)
+            ax = _add(_sub(_mulr(_neg(ddth), c1), _mulr(dth2, c0)), _rmul(G, st))
+            ay = _add(_sub(_mulr(ddth, c0), _mulr(dth2, c1)), _rmul(G, ct))
+            Fx, Fy = _rmul(m, ax), _rmul(m, ay)
+            Ft = _add(_mulr(Fx, t0), _mulr(Fy, t1))
+            Fn = _add(_mulr(Fx, n0), _mulr(Fy, n1))
+            Ia = _rmul(I, ddth)
+            f2n = _divr(_sub(Ia, _sub(_rmul(q10, Fn), _rmul(q11, Ft))), L)
             f1n = _sub(Fn, f2n)
-            tau = _add(_add(_add(_scale(ddth, J_arm), _scale(dth, visc)),
-                            _sub(_scale(Fy, c0), _scale(Fx, c1))), Ia)
-            muFn = _mul(mu_, Fn)
-            _put(row, 0, _scale(f1n, inv_mg))
-            _put(row, 1, _scale(f2n, inv_mg))
-            _put(row, 2, _scale(_sub(muFn, Ft), inv_mg))
-            _put(row, 3, _scale(_add(muFn, Ft), inv_mg))
-            _put(row, 4, _scale(_rsub(tau_lim, tau), inv_peak))
-            _put(row, 5, _scale(_radd(tau_lim, tau), inv_peak))
-            for o in range(n_obs):
-                _put(row, 6 + o, _obstacle_row(ct, st, vx, vy, obst[o], inv_clear))
+            tau = _add(_add(_add(_rmul(J_arm, ddth), _rmul(visc, dth)),
+                            _sub(_rmul(c0, Fy), _rmul(c1, Fx))), Ia)
+            _put(row, 0, _divr(f1n, mg))
+            _put(row, 1, _divr(f2n, mg))
+            _put(row, 2, _divr(_sub(_mul(mu_, Fn), Ft), mg))
+            _put(row, 3, _divr(_add(_mul(mu_, Fn), Ft), mg))
+            _put(row, 4, _divr(_rsub(tau_lim, tau), peak))
+            _put(row, 5, _divr(_radd(tau_lim, tau), peak))
+            if n_obs:
+                zero = _rmul(0.0, th)  # the fixed vertices as x + 0 theta
+                for q in range(nv):
+                    _put(vx, q, _add((vlx[q], 0.0), zero))
+                    _put(vy, q, _add((vly[q], 0.0), zero))
+                for o in range(n_obs):
+                    _put(row, 6 + o, _obstacle_row(ct, st, vx, vy, obst[o], clear))
             if j == 0:
                 for r in range(nr):
                     vals[r, i] = row[r, 0]
@@ -315,50 +323,48 @@ def roll_rows(u, psi, dpsi, mu, par, verts, obst, h, full):
     row = np.empty((nr, 2))
     vx = np.empty((nv, 2))
     vy = np.empty((nv, 2))
-    inv_D, inv_mg, inv_peak, inv_clear = 1.0 / D, 1.0 / mg, 1.0 / peak, 1.0 / clear
     hyp = _hyperbolic(h)
     for i in range(p):
-        s_th, c_th = math.sin(u[0, i]), math.cos(u[0, i])
-        s_b, c_b = math.sin(beta + psi[i]), math.cos(beta + psi[i])
+        x_th, x_psi = u[0, i] + 0.0, psi[i] + 0.0
+        s_th, c_th = math.sin(x_th), math.cos(x_th)
+        s_b, c_b = math.sin(beta + x_psi), math.cos(beta + x_psi)
         for j in range(nk):
-            th = (u[0, i], h if j == 0 else 0.0)
-            dth = (u[1, i], h if j == 1 else 0.0)
-            ddth = (u[2, i], h if j == 2 else 0.0)
-            ps = (psi[i], h if j == 3 else 0.0)
-            dps = (dpsi[i], h if j == 4 else 0.0)
-            mu_ = _scale((mu, h if j == 5 else 0.0), keep_mu)
+            th = (x_th, h if j == 0 else 0.0)
+            dth = (u[1, i] + 0.0, h if j == 1 else 0.0)
+            ddth = (u[2, i] + 0.0, h if j == 2 else 0.0)
+            ps = (x_psi, h if j == 3 else 0.0)
+            dps = (dpsi[i] + 0.0, h if j == 4 else 0.0)
+            mu_ = _mulr((mu + 0.0, h if j == 5 else 0.0), keep_mu)
             sb, cb = _sincos(_radd(beta, ps), s_b, c_b, hyp)
-            rx = _sub(_scale(cb, v0), _scale(sb, v1))
-            ry = _add(_scale(sb, v0), _scale(cb, v1))
+            rx = _sub(_mulr(cb, v0), _mulr(sb, v1))
+            ry = _add(_mulr(sb, v0), _mulr(cb, v1))
             st, ct = _sincos(th, s_th, c_th, hyp)
             dth2 = _mul(dth, dth)
-            ax = _add(_sub(_scale(_neg(ddth), P1), _scale(dth2, P0)), _scale(st, G))
-            ay = _add(_sub(_scale(ddth, P0), _scale(dth2, P1)), _scale(ct, G))
-            alpha = _sub(_mul(rx, ay), _mul(ry, ax))
-            alpha = (alpha[0] * inv_D, alpha[1] * inv_D)
+            ax = _add(_sub(_mulr(_neg(ddth), P1), _mulr(dth2, P0)), _rmul(G, st))
+            ay = _add(_sub(_mulr(ddth, P0), _mulr(dth2, P1)), _rmul(G, ct))
+            alpha = _divr(_sub(_mul(rx, ay), _mul(ry, ax)), D)
             w = _add(dth, dps)
             w2 = _mul(w, w)
-            Fx = _scale(_add(_add(ax, _mul(alpha, ry)), _mul(w2, rx)), m)
-            Fy = _scale(_add(_sub(ay, _mul(alpha, rx)), _mul(w2, ry)), m)
-            Ft = _add(_scale(Fx, t0), _scale(Fy, t1))
-            Fn = _add(_scale(Fx, n0), _scale(Fy, n1))
+            Fx = _rmul(m, _add(_add(ax, _mul(alpha, ry)), _mul(w2, rx)))
+            Fy = _rmul(m, _add(_sub(ay, _mul(alpha, rx)), _mul(w2, ry)))
+            Ft = _add(_mulr(Fx, t0), _mulr(Fy, t1))
+            Fn = _add(_mulr(Fx, n0), _mulr(Fy, n1))
             cx, cy = _rsub(P0, rx), _rsub(P1, ry)
-            tau = _add(_add(_add(_scale(ddth, J_arm), _scale(dth, visc)),
-                            _sub(_mul(cx, Fy), _mul(cy, Fx))), _scale(alpha, m_rho2))
-            muFn = _mul(mu_, Fn)
-            _put(row, 0, _subr(_scale(_sub(muFn, Ft), inv_mg), e))
-            _put(row, 1, _subr(_scale(_add(muFn, Ft), inv_mg), e))
-            _put(row, 2, _scale(_rsub(tau_lim, tau), inv_peak))
-            _put(row, 3, _scale(_radd(tau_lim, tau), inv_peak))
+            tau = _add(_add(_add(_rmul(J_arm, ddth), _rmul(visc, dth)),
+                            _sub(_mul(cx, Fy), _mul(cy, Fx))), _rmul(m_rho2, alpha))
+            _put(row, 0, _subr(_divr(_sub(_mul(mu_, Fn), Ft), mg), e))
+            _put(row, 1, _subr(_divr(_add(_mul(mu_, Fn), Ft), mg), e))
+            _put(row, 2, _divr(_rsub(tau_lim, tau), peak))
+            _put(row, 3, _divr(_radd(tau_lim, tau), peak))
             _put(row, 4, _subr(ps, lo))
             _put(row, 5, _rsub(hi, ps))
             if n_obs:
                 for q in range(nv):  # the vertices in link axes
                     VX, VY = verts[q, 0], verts[q, 1]
-                    _put(vx, q, _sub(_add(cx, _scale(cb, VX)), _scale(sb, VY)))
-                    _put(vy, q, _add(_add(cy, _scale(sb, VX)), _scale(cb, VY)))
+                    _put(vx, q, _sub(_add(cx, _mulr(cb, VX)), _mulr(sb, VY)))
+                    _put(vy, q, _add(_add(cy, _mulr(sb, VX)), _mulr(cb, VY)))
                 for o in range(n_obs):
-                    _put(row, 6 + o, _obstacle_row(ct, st, vx, vy, obst[o], inv_clear))
+                    _put(row, 6 + o, _obstacle_row(ct, st, vx, vy, obst[o], clear))
             if j == 0:
                 for r in range(nr):
                     vals[r, i] = row[r, 0]
@@ -370,9 +376,9 @@ def roll_rows(u, psi, dpsi, mu, par, verts, obst, h, full):
 
 @numba.njit(cache=True, error_model="numpy")
 def landing_rows(th_, dth_, ddth_, psi_, dpsi_, mu, par, h, full):
-    """The roll landing's rows at the roll's last sample (``add_roll``'s ``landing``): the
-    sticking impulse at the far vertex w in the friction cone (two rows), then, if
-    ``par[tip_on]`` is 1, the tip-on row (``ManipulationProblem._tip_on_row``).
+    """The roll landing's rows at the roll's last sample (``ManipulationProblem
+    ._landing_sample``): the sticking impulse at the far vertex w in the friction cone (two
+    rows), then, if ``par``'s tip_on is 1, the tip-on row (``._tip_on_row``).
 
     Scalars theta, dtheta, ddtheta, psi, dpsi, mu; par: ``LANDING_PARAMS``; h: the complex
     step; full: the partials too. Returns values (m,) and partials (m, 6) w.r.t. the six
@@ -387,56 +393,56 @@ def landing_rows(th_, dth_, ddth_, psi_, dpsi_, mu, par, h, full):
     vals = np.empty(nr)
     parts = np.empty((nr, 6 if full else 0))
     row = np.empty((nr, 2))
-    inv_m, inv_I, inv_scale = 1.0 / m, 1.0 / I, 1.0 / tip_scale
+    inv_m = 1.0 / m
     hyp = _hyperbolic(h)
-    s_th, c_th = math.sin(th_), math.cos(th_)
-    s_b, c_b = math.sin(beta + psi_), math.cos(beta + psi_)
+    x_th, x_psi = th_ + 0.0, psi_ + 0.0
+    s_th, c_th = math.sin(x_th), math.cos(x_th)
+    s_b, c_b = math.sin(beta + x_psi), math.cos(beta + x_psi)
     for j in range(nk):
-        th = (th_, h if j == 0 else 0.0)
-        dth = (dth_, h if j == 1 else 0.0)
-        ddth = (ddth_, h if j == 2 else 0.0)
-        ps = (psi_, h if j == 3 else 0.0)
-        dps = (dpsi_, h if j == 4 else 0.0)
-        mu_ = _scale((mu, h if j == 5 else 0.0), keep_mu)
+        th = (x_th, h if j == 0 else 0.0)
+        dth = (dth_ + 0.0, h if j == 1 else 0.0)
+        ddth = (ddth_ + 0.0, h if j == 2 else 0.0)
+        ps = (x_psi, h if j == 3 else 0.0)
+        dps = (dpsi_ + 0.0, h if j == 4 else 0.0)
+        mu_ = _mulr((mu + 0.0, h if j == 5 else 0.0), keep_mu)
         s_, c = _sincos(_radd(beta, ps), s_b, c_b, hyp)
-        rvx, rvy = _sub(_scale(c, v0), _scale(s_, v1)), _add(_scale(s_, v0), _scale(c, v1))
-        rwx, rwy = _sub(_scale(c, w0), _scale(s_, w1)), _add(_scale(s_, w0), _scale(c, w1))
+        rvx, rvy = _sub(_mulr(c, v0), _mulr(s_, v1)), _add(_mulr(s_, v0), _mulr(c, v1))
+        rwx, rwy = _sub(_mulr(c, w0), _mulr(s_, w1)), _add(_mulr(s_, w0), _mulr(c, w1))
         vx, vy = _mul(dps, rvy), _mul(_neg(dps), rvx)
         vwx, vwy = _sub(vx, _mul(dps, rwy)), _add(vy, _mul(dps, rwx))
         # sticking_impulse(rwx, rwy, vwx, vwy, m, I)
-        k11 = _radd(inv_m, _scale(_mul(rwy, rwy), inv_I))
-        k12 = _scale(_mul(_neg(rwx), rwy), inv_I)
-        k22 = _radd(inv_m, _scale(_mul(rwx, rwx), inv_I))
+        k11 = _radd(inv_m, _divr(_mul(rwy, rwy), I))
+        k12 = _divr(_mul(_neg(rwx), rwy), I)
+        k22 = _radd(inv_m, _divr(_mul(rwx, rwx), I))
         det = _sub(_mul(k11, k22), _mul(k12, k12))
         Jx = _div(_neg(_sub(_mul(k22, vwx), _mul(k12, vwy))), det)
         Jy = _div(_neg(_add(_mul(_neg(k12), vwx), _mul(k11, vwy))), det)
-        Jn = _add(_scale(Jx, n0), _scale(Jy, n1))
-        Jt = _add(_scale(Jx, t0), _scale(Jy, t1))
-        muJn = _mul(mu_, Jn)
-        _put(row, 0, _subr(_scale(_sub(muJn, Jt), inv_m), e))
-        _put(row, 1, _subr(_scale(_add(muJn, Jt), inv_m), e))
+        Jn = _add(_mulr(Jx, n0), _mulr(Jy, n1))
+        Jt = _add(_mulr(Jx, t0), _mulr(Jy, t1))
+        _put(row, 0, _subr(_divr(_sub(_mul(mu_, Jn), Jt), m), e))
+        _put(row, 1, _subr(_divr(_add(_mul(mu_, Jn), Jt), m), e))
         if tip:
             # landing_spin(m, I, rv, rw, dpsi)
             rw2 = _add(_mul(rwx, rwx), _mul(rwy, rwy))
-            w_plus = _div(_mul(dps, _radd(I, _scale(_add(_mul(rwx, rvx), _mul(rwy, rvy)), m))),
-                          _radd(I, _scale(rw2, m)))
-            ke = _mul(_scale(_radd(I, _scale(rw2, m)), 0.5), _mul(w_plus, w_plus))
-            if not (sense * w_plus[0] > 0):
-                ke = _scale(ke, 0.0)
+            w_plus = _div(_mul(dps, _radd(I, _rmul(m, _add(_mul(rwx, rvx), _mul(rwy, rvy))))),
+                          _radd(I, _rmul(m, rw2)))
+            ke = _mul(_rmul(0.5, _radd(I, _rmul(m, rw2))), _mul(w_plus, w_plus))
+            if not (_rmul(sense, w_plus)[0] > 0):
+                ke = _rmul(0.0, ke)
             wx = _add(_rsub(P0, rvx), rwx)
             wy = _add(_rsub(P1, rvy), rwy)
-            dth2 = _mul(dth, dth)
             st, ct = _sincos(th, s_th, c_th, hyp)
-            up0 = _add(_sub(_mul(_neg(ddth), wy), _mul(dth2, wx)), _scale(st, G))
-            up1 = _add(_sub(_mul(ddth, wx), _mul(dth2, wy)), _scale(ct, G))
+            dth2 = _mul(dth, dth)
+            up0 = _add(_sub(_mul(_neg(ddth), wy), _mul(dth2, wx)), _rmul(G, st))
+            up1 = _add(_sub(_mul(ddth, wx), _mul(dth2, wy)), _rmul(G, ct))
             # tip_on_barrier(m, up, rw, sense)
             d0x, d0y = _neg(rwx), _neg(rwy)
-            barrier = _scale(_sub(_mul(_sqrt(_add(_mul(up0, up0), _mul(up1, up1))),
-                                       _sqrt(_add(_mul(d0x, d0x), _mul(d0y, d0y)))),
-                                  _add(_mul(up0, d0x), _mul(up1, d0y))), m)
-            if not (sense * _sub(_mul(d0x, up1), _mul(d0y, up0))[0] > 0):
-                barrier = _scale(barrier, 0.0)
-            _put(row, 2, _scale(_sub(_scale(barrier, keep_E), ke), inv_scale))
+            barrier = _rmul(m, _sub(_mul(_sqrt(_add(_mul(up0, up0), _mul(up1, up1))),
+                                         _sqrt(_add(_mul(d0x, d0x), _mul(d0y, d0y)))),
+                                    _add(_mul(up0, d0x), _mul(up1, d0y))))
+            if not (_rmul(sense, _sub(_mul(d0x, up1), _mul(d0y, up0)))[0] > 0):
+                barrier = _rmul(0.0, barrier)
+            _put(row, 2, _divr(_sub(_rmul(keep_E, barrier), ke), tip_scale))
         if j == 0:
             for r in range(nr):
                 vals[r] = row[r, 0]
