@@ -3,9 +3,10 @@ partials of the grasp, roll and roll-landing blocks of
 :class:`dynmanip_core.problem.ManipulationProblem`.
 
 Imported lazily, by the first evaluation of one of those blocks (or by
-:func:`dynmanip_core.problem.warm_up`), so that importing the planner does not import numba. The functions are compiled once per
-machine and cached in ``__pycache__`` (``cache=True``); a later process loads them in
-milliseconds.
+:func:`dynmanip_core.problem.warm_up`), so that importing the planner does not import numba.
+The functions are compiled once per machine and cached in ``__pycache__`` (``cache=True``);
+a later process loads them in about 40 ms, after numba's own start (about 1 s here, which
+the first compiled kernel a process loads pays, these or the roll's).
 
 Each kernel does what ``complex_step(fun, inputs, values_only)`` does with the block's numpy
 function ``fun`` (``ManipulationProblem._grasp_sample``, ``._roll_sample``, ``add_roll``'s
@@ -13,9 +14,10 @@ function ``fun`` (``ManipulationProblem._grasp_sample``, ``._roll_sample``, ``ad
 copies of the inputs, copy j with ``i h`` added to input j (one copy, input 0 perturbed, for
 values alone), and returns the real parts of copy 0 as the values (m, p) and the imaginary
 parts over h as the partials, laid out (m, k, p) as complex_step's before its moveaxis (the
-caller takes the (m, p, k) view, so that numpy's einsum over them rounds the same). The complex numbers are pairs of floats here, and
-every operation rounds as numpy's does on this project's machines, so the values and the
-partials are the reference's to the last bit (``test/test_sample_kernels.py`` checks that):
+caller takes the (m, p, k) view, so that numpy's einsum over them rounds the same). The
+complex numbers are pairs of floats here, and every operation rounds as numpy's does on this
+project's machines, so the values and the partials are the reference's to the last bit
+(``test/test_sample_kernels.py`` checks that):
 
 * ``a * b`` of two complex arrays: numpy's SIMD loop (AVX2 with FMA, the X86_V3 dispatch
   target) rounds it as (fma(a.re, b.re, -(a.im b.im)), fma(a.re, b.im, a.im b.re));

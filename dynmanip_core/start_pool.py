@@ -69,8 +69,8 @@ def _serve(conn: Connection):
 
         from .planner import make_problems, run_start
         threadpool_limits(limits=1, user_api="blas")  # as plan_task pins it
-        # (no roll.warm_up here: its 0.7 s would hold back a helper's first start of every
-        # task; a roll start loads the kernels itself, at the same cost)
+        # (no problem.warm_up here: its 0.7 s would hold back a helper's first start of
+        # every task; a start loads the compiled kernels itself, at the same cost)
     except Exception as exc:
         conn.send(("error", None, type(exc).__name__, str(exc), traceback.format_exc()))
         return
