@@ -296,6 +296,62 @@ def sticking_impulse(rx, ry, vx, vy, m, I):
     return -(k22 * vx - k12 * vy) / det, -(-k12 * vx + k11 * vy) / det
 
 
+_flight_kernel_module = None  # dynmanip_core._flight_numba, imported on first use
+
+
+def _flight_kernels():
+    global _flight_kernel_module
+    if _flight_kernel_module is None:
+        from . import _flight_numba
+        _flight_kernel_module = _flight_numba
+    return _flight_kernel_module
+
+
+class _FlightKernel:
+    """A problem's flight block compiled (:mod:`dynmanip_core._flight_numba`): the rows of
+    :meth:`ManipulationProblem._release_fun_reference` at one release state, their values
+    (:meth:`values`) or values and partials (:meth:`jacobian`). Built from plain Python
+    constants; the kernels' arguments are packed (and numba imported) on first use, each
+    array a fresh C-contiguous float64 one and each scalar a float, so that every problem
+    calls the kernels with the one signature :func:`warm_up_flight` loads."""
+
+    def __init__(self, params, goal, vertices, surfaces, fractions, settle, roll, touchdown):
+        self._spec = (params, goal, vertices, surfaces, fractions, settle, roll, touchdown)
+        self._args = None
+
+    def _arguments(self):
+        if self._args is None:
+            self._args = _flight_kernels().pack(*self._spec)
+        return self._args
+
+    def values(self, th, dth, psi, dpsi, tf, mu):
+        """The rows' values (m,)."""
+        args = self._arguments()
+        return _flight_kernel_module.flight_values(float(th), float(dth), float(psi),
+                                                   float(dpsi), float(tf), float(mu), *args)
+
+    def jacobian(self, th, dth, psi, dpsi, tf, mu):
+        """The rows' values (m,), the same as :meth:`values`, and their partials (m, 6)
+        w.r.t. (th, dth, psi, dpsi, tf, mu)."""
+        args = self._arguments()
+        return _flight_kernel_module.flight_jacobian(float(th), float(dth), float(psi),
+                                                     float(dpsi), float(tf), float(mu), *args)
+
+
+def warm_up_flight():
+    """Load the compiled flight kernels now (from numba's cache, or compile them, once per
+    machine and source change), so that the first flight evaluation of a process costs no
+    more than the next. One signature of each covers every problem (:class:`_FlightKernel`
+    normalises its arguments). The planner's worker process calls it as it starts, with
+    :func:`dynmanip_core.roll.warm_up`."""
+    kernel = _FlightKernel({"gravity": GRAVITY, "h": CS_H, "A": 1.0, "m": 1.0, "I": 1.0,
+                            "mg": GRAVITY, "clearance_scale": 1.0, "L": 1.0},
+                           [("x", 0.0, 1.0)], np.zeros((3, 2)), np.zeros((1, 7)),
+                           np.array([0.5]), np.zeros((1, 2)), False, "vertex")
+    kernel.values(0.0, 1.0, 0.0, 0.0, 0.5, 0.5)
+    kernel.jacobian(0.0, 1.0, 0.0, 0.0, 0.5, 0.5)
+
+
 class ManipulationProblem:
     """The NLP for one task.  Build with :meth:`from_task`, then ``add_*`` blocks (the
     default set is added by :meth:`add_defaults`), then evaluate/solve."""
@@ -1121,8 +1177,37 @@ class ManipulationProblem:
                                 "roll_min_rate (rad/s)", "roll"), fun),)
 
     # flight ------------------------------------------------------------------------------
-    def _release_fun(self):
-        """Complex-safe map (theta, dtheta, psi, dpsi, t_f) -> flight block values."""
+    def _catch_brake(self):
+        """A: the arm's braking acceleration on its bang-bang path to the catch, rad/s^2."""
+        arm = self.arm
+        return self.opts["brake_fraction"] * arm.motor.peak_torque / arm.inertia
+
+    def _surface_table(self):
+        """(n_surfaces, 7): each arm surface's start (x, y), tangent, normal and length
+        (Surface computes them per access)."""
+        return np.array([[sf.start[0], sf.start[1], sf.tangent[0], sf.tangent[1],
+                          sf.normal[0], sf.normal[1], sf.length] for sf in self.arm.surfaces],
+                        dtype=float)
+
+    def _settle_pivots(self):
+        """(QX, QY) (len(SETTLE_FRACTIONS),): the pinned vertex of a vertex touchdown, in
+        world axes, at each settling angle of the pivot on the resting arm (independent of
+        the design vector)."""
+        catch = self.catch
+        angs = [catch["phi_land"] + frac * (catch["settle"] - catch["psi"])
+                for frac in SETTLE_FRACTIONS]
+        vB_ = catch["v_B"]
+        QX = np.array([np.cos(a) * vB_[0] - np.sin(a) * vB_[1] for a in angs])
+        QY = np.array([np.sin(a) * vB_[0] + np.cos(a) * vB_[1] for a in angs])
+        return QX, QY
+
+    def _release_fun_reference(self):
+        """Complex-safe map (theta, dtheta, psi, dpsi, t_f, mu) -> flight block values, and
+        the block's row counts (n_goal, n_catch).
+
+        The numpy reference of the compiled kernels that the planner evaluates
+        (:meth:`_release_kernel`, :mod:`dynmanip_core._flight_numba`):
+        ``test/test_flight_kernel.py`` checks that they compute the same rows."""
         obj, arm, opts = self.obj, self.arm, self.opts
         last = self.contact_phases[-1]
         if last == "roll":
@@ -1131,33 +1216,23 @@ class ManipulationProblem:
             g = self.geom[last]
             c, phi_L = g["c_L"], g["phi_L"]
         goal = self.goal_values
-        A = opts["brake_fraction"] * arm.motor.peak_torque / arm.inertia
+        A = self._catch_brake()
         pscale = opts["position_scale"]
         catch = self.catch
         nclear = self.p - 2
         fr = np.linspace(0.0, 1.0, self.p)[1:-1]
         verts = obj.vertices
         # per-evaluation constants, computed once: the vertices as a leading axis, each
-        # surface's (start, tangent, normal, length) (Surface computes them per access)
+        # surface's (start, tangent, normal, length)
         VX = verts[:, 0].reshape(-1, 1, 1, 1)
         VY = verts[:, 1].reshape(-1, 1, 1, 1)
         # (start, tangent, normal, length) along axis 1 (axis 0: the vertices), each
         # (n_surfaces, 1, 1, 1)
-        sfs = arm.surfaces
-        SX, SY, STX, STY, SNX, SNY, SLEN = (
-            np.array([f(sf) for sf in sfs], dtype=float).reshape(-1, 1, 1, 1)
-            for f in (lambda sf: sf.start[0], lambda sf: sf.start[1],
-                      lambda sf: sf.tangent[0], lambda sf: sf.tangent[1],
-                      lambda sf: sf.normal[0], lambda sf: sf.normal[1],
-                      lambda sf: sf.length))
+        SX, SY, STX, STY, SNX, SNY, SLEN = (col.reshape(-1, 1, 1, 1)
+                                            for col in self._surface_table().T)
         if catch is not None and not catch["flush"]:
-            # the settling angles of the pivot on the resting arm, and the pinned vertex
-            # there (independent of the design vector); a leading axis over the fractions
-            angs = [catch["phi_land"] + frac * (catch["settle"] - catch["psi"])
-                    for frac in SETTLE_FRACTIONS]
-            vB_ = catch["v_B"]
-            QX = np.array([np.cos(a) * vB_[0] - np.sin(a) * vB_[1] for a in angs])
-            QY = np.array([np.sin(a) * vB_[0] + np.cos(a) * vB_[1] for a in angs])
+            # the settling angles' pivots, a leading axis over the fractions
+            QX, QY = self._settle_pivots()
 
         def fun(th, dth, psi, dpsi, tf, mu):
             mu = mu * (1.0 - self.opts["friction_reserve"])
@@ -1314,33 +1389,100 @@ class ManipulationProblem:
         n_catch = 0 if catch is None else n_touch + 2 + nclear
         return fun, n_goal, n_catch
 
+    def _release_kernel(self):
+        """The compiled flight block of this problem (:class:`_FlightKernel`): the constants
+        of :meth:`_release_fun_reference`, computed by the same expressions, for the
+        kernels of :mod:`dynmanip_core._flight_numba`."""
+        obj, arm, opts = self.obj, self.arm, self.opts
+        last = self.contact_phases[-1]
+        prm = {"gravity": GRAVITY, "h": CS_H, "reserve": opts["friction_reserve"],
+               "A": self._catch_brake(), "pscale": opts["position_scale"],
+               "catch_margin": opts["catch_margin"], "cone": opts["cone_margin"],
+               "clearance_scale": opts["clearance_scale"], "width": arm.width,
+               "m": obj.mass, "I": obj.inertia, "rho2": obj.rho ** 2,
+               "mg": obj.mass * GRAVITY}
+        if last == "roll":
+            P, v = self.roll["P"], self.roll["v_B"]
+            prm.update(P0=P[0], P1=P[1], v0=v[0], v1=v[1], beta=self.surface.angle)
+        else:
+            g = self.geom[last]
+            prm.update(c0=g["c_L"][0], c1=g["c_L"][1], phi_L=g["phi_L"])
+        scale = {"x": opts["position_scale"], "y": opts["position_scale"]}
+        goal = [(k, self.goal_values[k], scale.get(k, 1.0))
+                for k in ("x", "y", "phi", "dx", "dy", "dphi") if k in self.goal_values]
+        catch = self.catch
+        settle = np.zeros((0, 2))
+        if catch is None:
+            touchdown = "none"
+        else:
+            prm.update(thc=catch["theta"], nW0=catch["n_W"][0], nW1=catch["n_W"][1],
+                       tW0=catch["t_W"][0], tW1=catch["t_W"][1], turn=catch["turn"])
+            if not opts["catch_impact"]:
+                touchdown = "catch"
+            elif catch["flush"]:
+                touchdown = "flush"
+                (ax_, ay_), (bx_, by_) = catch["edge_B"]
+                prm.update(ax=ax_, ay=ay_, bx=bx_, by=by_,
+                           L=float(np.hypot(bx_ - ax_, by_ - ay_)))
+            else:
+                touchdown = "vertex"
+                prm.update(vB0=catch["v_B"][0], vB1=catch["v_B"][1])
+                settle = np.stack(self._settle_pivots(), 1)
+        return _FlightKernel(prm, goal, obj.vertices, self._surface_table(),
+                             np.linspace(0.0, 1.0, self.p)[1:-1], settle, last == "roll",
+                             touchdown)
+
     def add_flight(self):
-        fun_r, n_goal, n_catch = self._release_fun()
+        """The flight block: the release goal (eq) and, with a catch, the catch rows
+        (ineq), functions of the release state (theta, dtheta, psi, dpsi at the end of the
+        contact phases, t_flight, mu) evaluated by the compiled kernel
+        (:meth:`_release_kernel`); :meth:`_flight_eval_reference` evaluates the numpy
+        reference (:meth:`_release_fun_reference`) instead."""
+        fun_r, n_goal, n_catch = self._release_fun_reference()
+        kernel = self._release_kernel()
         last = self.contact_phases[-1]
         i_f = self.i_dur["flight"]
 
-        def evaluate(it):
+        def release_state(it):
             (u, du) = it["end"]
             if last == "roll":
                 ph = it["phase"]["roll"]
                 psi, dpsi = ph["psi"][-1], ph["dpsi"][-1]
             else:
                 psi = dpsi = 0.0
-            tf = it["dur"]["flight"]
-            vals, parts = complex_step(fun_r, [np.array([u[0]]), np.array([u[1]]),
-                                               np.array([psi]), np.array([dpsi]),
-                                               np.array([tf]), np.array([float(it["mu"])])],
+            return u[0], u[1], psi, dpsi, it["dur"]["flight"], float(it["mu"])
+
+        # d (release state) / dz: its constant rows (t_f, mu) made once; psi and dpsi are
+        # constant (0) after a grasp
+        dq0 = np.zeros((6, self.n))
+        dq0[4, i_f] = 1.0
+        if self.mu_free:
+            dq0[5, self.i_mu] = 1.0
+
+        def chain(it, parts):
+            """The partials (m, 6) w.r.t. the release state -> the Jacobian (m, n)."""
+            dq = dq0.copy()
+            dq[0:2] = it["end"][1][0:2]
+            if last == "roll":
+                ph = it["phase"]["roll"]
+                dq[2] = ph["dpsi_dz"][-1]
+                dq[3] = ph["ddpsi_dz"][-1]
+            return parts @ dq
+
+        def evaluate(it):
+            x = release_state(it)
+            if it["values_only"]:
+                return kernel.values(*x), None
+            vals, parts = kernel.jacobian(*x)
+            return vals, chain(it, parts)
+
+        def evaluate_reference(it):
+            vals, parts = complex_step(fun_r, [np.array([q]) for q in release_state(it)],
                                        values_only=it["values_only"])
             if parts is None:
                 return vals[:, 0], None
-            if last == "roll":
-                dpsi_dz, ddpsi_dz = ph["dpsi_dz"][-1], ph["ddpsi_dz"][-1]
-            else:
-                dpsi_dz = ddpsi_dz = np.zeros(self.n)
-            vals, parts = vals[:, 0], parts[:, 0]  # (m,), (m, 6)
-            d_mu = np.eye(self.n)[self.i_mu] if self.mu_free else np.zeros(self.n)
-            dq = np.stack([du[0], du[1], dpsi_dz, ddpsi_dz, np.eye(self.n)[i_f], d_mu])
-            return vals, parts @ dq
+            return vals[:, 0], chain(it, parts[:, 0])  # (m,), (m, 6) -> (m, n)
+        self._flight_eval_reference = evaluate_reference
         self._flight_eval = evaluate
         eq = self._add(Block("release_goal", "eq", n_goal, "position_scale m; rad; m/s",
                              "flight"), lambda it: self._flight_part(it, 0, n_goal))
