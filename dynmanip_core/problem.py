@@ -151,10 +151,11 @@ def warm_up():
     blocks (:mod:`dynmanip_core._sample_numba`) for every type signature the NLP passes
     them, and the roll's RK4 (:func:`dynmanip_core.roll.warm_up`), from numba's cache or by
     compiling them (once per machine and source change), so that the first evaluation of a
-    process costs no more than the next.  The planner's worker process calls it as it
-    starts, before the first request."""
+    process costs no more than the next; and the flight block's (:func:`warm_up_flight`).
+    The planner's worker process calls it as it starts, before the first request."""
     from .roll import warm_up as warm_up_roll
     warm_up_roll()
+    warm_up_flight()
     k = _sample_kernels()
     u = np.ones((4, 7))[:3]  # a grasp's arm samples: rows of (4, m), C-contiguous
     y = np.ones((4, 2))  # the roll's states from RK4, psi and dpsi its strided columns
@@ -342,8 +343,8 @@ def warm_up_flight():
     """Load the compiled flight kernels now (from numba's cache, or compile them, once per
     machine and source change), so that the first flight evaluation of a process costs no
     more than the next. One signature of each covers every problem (:class:`_FlightKernel`
-    normalises its arguments). The planner's worker process calls it as it starts, with
-    :func:`dynmanip_core.roll.warm_up`."""
+    normalises its arguments). :func:`warm_up` calls it, with the other kernels' warm-ups
+    (the planner's worker process, as it starts)."""
     kernel = _FlightKernel({"gravity": GRAVITY, "h": CS_H, "A": 1.0, "m": 1.0, "I": 1.0,
                             "mg": GRAVITY, "clearance_scale": 1.0, "L": 1.0},
                            [("x", 0.0, 1.0)], np.zeros((3, 2)), np.zeros((1, 7)),
