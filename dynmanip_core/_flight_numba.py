@@ -13,23 +13,31 @@ routine, :func:`_rows`, writes them for scalar inputs of either type:
 
 * float64, for the values (:func:`flight_values`, and the values of
   :func:`flight_jacobian`, which are the same): the same operations, in the same order, as
-  the real parts of the reference's first complex-step copy, so that the values are the
-  reference's to the last bit (``test/test_flight_kernel.py`` checks it at the starts of
-  the shipped flight tasks and at perturbations of them). That holds because the real
-  part of a complex operation on inputs perturbed by i 1e-30 is the real operation on
-  the real parts (a product loses a term of order 1e-60; cosh(1e-30) = 1, and numpy's
-  complex ``cos``, ``sin`` and ``sqrt`` then return the bits of glibc's real ones, which
-  these kernels call), with one exception that :func:`_div` reproduces: numpy divides
-  complex numbers by Smith's algorithm with a reciprocal, so a real quotient a / b there
-  is ``a * (1 / b)``, which may differ from a / b in the last bit;
+  the real parts of the reference's first complex-step copy. The real part of a complex
+  operation on inputs perturbed by i 1e-30 is the real operation on the real parts (a
+  product loses a term of order 1e-60; cosh(1e-30) = 1, and numpy's complex ``cos``,
+  ``sin`` and ``sqrt`` then return the bits of glibc's real ones, which these kernels
+  call), with one exception that :func:`_div` reproduces: numpy divides complex numbers
+  by Smith's algorithm with a reciprocal, so a real quotient a / b there is
+  ``a * (1 / b)``, which may differ from a / b in the last bit;
 * complex128, for the partials (:func:`flight_jacobian`): complex-step differentiation
   inside the kernel, one evaluation per input with i h added to it (h = ``CS_H``, passed
-  in), the partial its imaginary part over h. The branches (the bang-bang arc, the
-  clearance's surfaces, the lowest vertex) are chosen on each copy's real parts, as in
-  the reference. The partials agree with the reference's to rounding (a few 1e-15 of
-  each row's largest), not to the bit: numpy multiplies complex arrays with fused
-  multiply-adds (``fma(ar, bi, ai br)`` for the imaginary part), these kernels without
-  (no ``fastmath``).
+  in), the partial its imaginary part over h, with the reference's complex arithmetic:
+  its division (:func:`_div`), cos, sin and sqrt (:func:`_cos_sin`, :func:`_sqrt`, glibc's
+  formulas) and its products of two complex numbers (:func:`_mul`): numpy's complex
+  multiply (numpy 2.4 on this project's AMD EPYC machines, in every layout the reference's
+  broadcasting uses) rounds them with fused multiply-adds, (fma(ar, br, -ai bi),
+  fma(ar, bi, ai br)), which :func:`_mul` computes with ``llvm.fma`` (there is no other
+  FMA: no ``fastmath``, so LLVM neither fuses nor reassociates). The branches (the
+  bang-bang arc, the clearance's surfaces, the lowest vertex) are chosen on each copy's
+  real parts, as in the reference.
+
+So values, partials and the block's Jacobian are the reference's to the last bit, and the
+plans are the same (``test/test_flight_kernel.py`` checks the numbers at the starts of the
+shipped flight tasks, at perturbations of them and at random release states). Where numpy
+multiplies complex numbers otherwise (another CPU or build), the reference's partials
+differ from these kernels' in their last bits; the test probes for that and then compares
+them to a tolerance.
 
 ``gravity`` and the complex step are passed in (in ``prm``) rather than read as globals:
 numba freezes globals into the compiled code, and the cache would not notice a change to
@@ -52,8 +60,9 @@ import math
 
 import numba
 import numpy as np
-from numba.core import types
-from numba.extending import overload
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic, overload
 
 # The layout of ``prm``: scalars of the problem, in this order.
 PARAMS = (
@@ -110,9 +119,15 @@ def pack(params: dict, goal, vertices, surfaces, fractions, settle, roll: bool,
 # Each has a float64 and a complex128 implementation (numba overloads); :func:`_rows` calls
 # them on its scalars, whichever type they are.
 
+def _mul(a, b):
+    """a * b as numpy multiplies two complex numbers (for a product of two inputs-dependent
+    scalars; a product with a real constant is a plain ``*``)."""
+    raise NotImplementedError  # compiled code only
+
+
 def _div(a, b):
     """a / b as numpy divides complex numbers."""
-    raise NotImplementedError  # compiled code only
+    raise NotImplementedError
 
 
 def _cos_sin(z):
@@ -123,6 +138,34 @@ def _cos_sin(z):
 def _sqrt(z):
     """The principal square root."""
     raise NotImplementedError
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c with a single rounding (LLVM ``llvm.fma.f64``; as in _roll_numba)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType()] * 3)
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.fma.f64")
+        return builder.call(fn, args)
+    return sig, codegen
+
+
+@overload(_mul)
+def _mul_impl(a, b):
+    if isinstance(a, types.Complex) and isinstance(b, types.Complex):
+        def mul_complex(a, b):
+            # as numpy's complex multiply rounds (module docstring): real
+            # fma(ar, br, -(ai bi)), imaginary fma(ar, bi, ai br) -- not symmetric in a, b
+            ar, ai = a.real, a.imag
+            br, bi = b.real, b.imag
+            return complex(_fma(ar, br, -(ai * bi)), _fma(ar, bi, ai * br))
+        return mul_complex
+
+    def mul_real(a, b):
+        return a * b
+    return mul_real
 
 
 @overload(_div, jit_options={"error_model": "numpy"})
@@ -245,20 +288,20 @@ def _rows(th, dth, psi, dpsi, tf, mu, prm, goal, verts, surfs, fr, settle, roll,
         w = dth + dpsi
         # world: x = R(P - r); v = dth perp(R P) - w perp(R r)
         PxW, PyW = ct * P0 - st * P1, st * P0 + ct * P1
-        rxW, ryW = ct * rx - st * ry, st * rx + ct * ry
+        rxW, ryW = _mul(ct, rx) - _mul(st, ry), _mul(st, rx) + _mul(ct, ry)
         x0, y0 = PxW - rxW, PyW - ryW
-        vx0 = -dth * PyW + w * ryW
-        vy0 = dth * PxW - w * rxW
+        vx0 = _mul(-dth, PyW) + _mul(w, ryW)
+        vy0 = _mul(dth, PxW) - _mul(w, rxW)
         phi0 = th + beta + psi
     else:
         c0, c1 = prm[_C0], prm[_C1]
         x0, y0 = ct * c0 - st * c1, st * c0 + ct * c1
-        vx0, vy0 = -dth * y0, dth * x0
+        vx0, vy0 = _mul(-dth, y0), _mul(dth, x0)
         w = dth + 0.0 * psi
         phi0 = th + prm[_PHI_L]
-    xf = x0 + vx0 * tf
-    yf = y0 + vy0 * tf - 0.5 * G * (tf * tf)
-    phif = phi0 + w * tf
+    xf = x0 + _mul(vx0, tf)
+    yf = y0 + _mul(vy0, tf) - 0.5 * G * _mul(tf, tf)
+    phif = phi0 + _mul(w, tf)
     dx, dy = vx0, vy0 - G * tf
     i = 0
     for k in range(goal.shape[0]):  # state (x, y, phi, dx, dy, dphi)[key] - target, scaled
@@ -282,10 +325,10 @@ def _rows(th, dth, psi, dpsi, tf, mu, prm, goal, verts, surfs, fr, settle, roll,
     thc = prm[_THC]
     # time-optimal bang-bang from (th, dth) to rest at thc; its first arc must brake
     sgn = _sign(dth.real)
-    stop = _div(dth * dth, 2 * A) * sgn
+    stop = _div(_mul(dth, dth), 2 * A) * sgn
     d = thc - th
     s = 1.0 if (d - stop).real >= 0 else -1.0
-    q = s * A * d + 0.5 * (dth * dth)
+    q = s * A * d + 0.5 * _mul(dth, dth)
     vp = s * _sqrt(q)
     tbb = _div(2 * vp - dth, s * A)
     out[i] = _div(tf - tbb - prm[_CATCH_MARGIN], 0.1)
@@ -305,14 +348,14 @@ def _rows(th, dth, psi, dpsi, tf, mu, prm, goal, verts, surfs, fr, settle, roll,
         q1n = q1x * nW0 + q1y * nW1
         q1t = q1x * tW0 + q1y * tW1
         Hang = -I * w
-        j2n = _div(Hang - (q1t * Jn - q1n * Jt), prm[_L])
+        j2n = _div(Hang - (_mul(q1t, Jn) - _mul(q1n, Jt)), prm[_L])
         j1n = Jn - j2n
-        v1n = (dx - w * q1y) * nW0 + (dy + w * q1x) * nW1
-        v2n = (dx - w * q2y) * nW0 + (dy + w * q2x) * nW1
+        v1n = (dx - _mul(w, q1y)) * nW0 + (dy + _mul(w, q1x)) * nW1
+        v2n = (dx - _mul(w, q2y)) * nW0 + (dy + _mul(w, q2x)) * nW1
         out[i] = _div(j1n, m) - e
         out[i + 1] = _div(j2n, m) - e
-        out[i + 2] = _div(mu * Jn - Jt, m) - e
-        out[i + 3] = _div(mu * Jn + Jt, m) - e
+        out[i + 2] = _div(_mul(mu, Jn) - Jt, m) - e
+        out[i + 3] = _div(_mul(mu, Jn) + Jt, m) - e
         out[i + 4] = -v1n - e
         out[i + 5] = -v2n - e
         i += 6
@@ -323,31 +366,32 @@ def _rows(th, dth, psi, dpsi, tf, mu, prm, goal, verts, surfs, fr, settle, roll,
         vB0, vB1 = prm[_VB0], prm[_VB1]
         rx = cf * vB0 - sf * vB1
         ry = sf * vB0 + cf * vB1
-        vcx = dx - w * ry
-        vcy = dy + w * rx
-        k11 = 1 / m + _div(ry * ry, I)
-        k12 = _div(-rx * ry, I)
-        k22 = 1 / m + _div(rx * rx, I)
-        det = k11 * k22 - k12 * k12
-        Jx = _div(-(k22 * vcx - k12 * vcy), det)
-        Jy = _div(-(-k12 * vcx + k11 * vcy), det)
+        vcx = dx - _mul(w, ry)
+        vcy = dy + _mul(w, rx)
+        k11 = 1 / m + _div(_mul(ry, ry), I)
+        k12 = _div(_mul(-rx, ry), I)
+        k22 = 1 / m + _div(_mul(rx, rx), I)
+        det = _mul(k11, k22) - _mul(k12, k12)
+        Jx = _div(-(_mul(k22, vcx) - _mul(k12, vcy)), det)
+        Jy = _div(-(_mul(-k12, vcx) + _mul(k11, vcy)), det)
         Jn = Jx * nW0 + Jy * nW1
         Jt = Jx * tW0 + Jy * tW1
-        out[i] = _div(mu * Jn - Jt, m) - e  # m/s
-        out[i + 1] = _div(mu * Jn + Jt, m) - e
-        w_after = _div(I * w + m * (-rx * dy + ry * dx), I + m * (rx * rx + ry * ry))
+        out[i] = _div(_mul(mu, Jn) - Jt, m) - e  # m/s
+        out[i + 1] = _div(_mul(mu, Jn) + Jt, m) - e
+        w_after = _div(I * w + m * (_mul(-rx, dy) + _mul(ry, dx)),
+                       I + m * (_mul(rx, rx) + _mul(ry, ry)))
         out[i + 2] = prm[_TURN] * w_after  # rad/s
         rho2 = prm[_RHO2]
-        alpha = _div(rx * G, rho2 + rx * rx + ry * ry)
-        wa2 = w_after * w_after
-        Fx = m * (alpha * ry + wa2 * rx)
-        Fy = m * (G - alpha * rx + wa2 * ry)
+        alpha = _div(rx * G, rho2 + _mul(rx, rx) + _mul(ry, ry))
+        wa2 = _mul(w_after, w_after)
+        Fx = m * (_mul(alpha, ry) + _mul(wa2, rx))
+        Fy = m * (G - _mul(alpha, rx) + _mul(wa2, ry))
         Fn = Fx * nW0 + Fy * nW1
         Ft = Fx * tW0 + Fy * tW1
-        out[i + 3] = _div(mu * Fn - Ft, mg) - e
-        out[i + 4] = _div(mu * Fn + Ft, mg) - e
+        out[i + 3] = _div(_mul(mu, Fn) - Ft, mg) - e
+        out[i + 4] = _div(_mul(mu, Fn) + Ft, mg) - e
         i += 5
-        D = rho2 + rx * rx + ry * ry
+        D = rho2 + _mul(rx, rx) + _mul(ry, ry)
         yc0 = -ry
         for f in range(settle.shape[0]):  # per settling fraction: cone -, cone +, w2
             qx, qy = settle[f, 0], settle[f, 1]
@@ -357,8 +401,8 @@ def _rows(th, dth, psi, dpsi, tf, mu, prm, goal, verts, surfs, fr, settle, roll,
             Fy = m * (G - al * qx + w2 * qy)
             Fn = Fx * nW0 + Fy * nW1
             Ft = Fx * tW0 + Fy * tW1
-            out[i] = _div(mu * Fn - Ft, mg) - e
-            out[i + 1] = _div(mu * Fn + Ft, mg) - e
+            out[i] = _div(_mul(mu, Fn) - Ft, mg) - e
+            out[i + 1] = _div(_mul(mu, Fn) + Ft, mg) - e
             out[i + 2] = w2  # rad^2/s^2
             i += 3
     # clearance: every vertex stays on the outer side of every arm surface it is over, at
@@ -366,20 +410,20 @@ def _rows(th, dth, psi, dpsi, tf, mu, prm, goal, verts, surfs, fr, settle, roll,
     # over the vertices (outer) and surfaces (inner), by real part (the first if tied)
     t1 = _div(vp - dth, s * A)
     half_sA = 0.5 * s * A
-    th1 = th + dth * t1 + half_sA * (t1 * t1)
+    th1 = th + _mul(dth, t1) + half_sA * _mul(t1, t1)
     clear_scale, lo_height = prm[_CLEAR_SCALE], -prm[_WIDTH]
     for j in range(fr.shape[0]):
         tt = tf * fr[j]
         tb = tt - t1
         if tb.real <= 0:
-            tha = th + dth * tt + half_sA * (tt * tt)
+            tha = th + _mul(dth, tt) + half_sA * _mul(tt, tt)
         elif (tt - tbb).real <= 0:
-            tha = th1 + vp * tb - half_sA * (tb * tb)
+            tha = th1 + _mul(vp, tb) - half_sA * _mul(tb, tb)
         else:
             tha = thc + 0.0 * th
-        xo = x0 + vx0 * tt
-        yo = y0 + vy0 * tt - 0.5 * G * (tt * tt)
-        po = phi0 + w * tt
+        xo = x0 + _mul(vx0, tt)
+        yo = y0 + _mul(vy0, tt) - 0.5 * G * _mul(tt, tt)
+        po = phi0 + _mul(w, tt)
         cp, sp = _cos_sin(po)
         ca, sa = _cos_sin(tha)
         best = 1.0 + 0.0 * th
@@ -388,8 +432,8 @@ def _rows(th, dth, psi, dpsi, tf, mu, prm, goal, verts, surfs, fr, settle, roll,
             VX, VY = verts[a, 0], verts[a, 1]
             vxw = xo + cp * VX - sp * VY
             vyw = yo + sp * VX + cp * VY
-            lx = ca * vxw + sa * vyw
-            ly = -sa * vxw + ca * vyw
+            lx = _mul(ca, vxw) + _mul(sa, vyw)
+            ly = _mul(-sa, vxw) + _mul(ca, vyw)
             for b in range(surfs.shape[0]):
                 rel_x, rel_y = lx - surfs[b, 0], ly - surfs[b, 1]
                 along = rel_x * surfs[b, 2] + rel_y * surfs[b, 3]

@@ -18,7 +18,8 @@ Derivatives are exact:
   difference is taken (f'(x) = Im f(x + i h) / h with h = 1e-30).  The grasp, roll and
   roll-landing functions run compiled (numba, :mod:`dynmanip_core._sample_numba`), with the
   numbers of their numpy reference functions and :func:`complex_step` to the last bit
-  (``COMPILED_SAMPLES``).
+  (``COMPILED_SAMPLES``); so does the flight block's function of the release state
+  (:mod:`dynmanip_core._flight_numba`).
 
 One evaluation computes every block at an iterate and is memoised, so objective,
 constraints and their Jacobians share it.  Where a solver asks for values alone (SLSQP's

@@ -8,11 +8,13 @@
   state goal (no catch) with a subset of the keys after a grasp and after a roll, a vertex
   touchdown after a roll, another friction reserve.
 * At every start of initial_guesses (the task-shaped and the seeded random ones) and at
-  seeded perturbations of them: the block's values are the reference's bit for bit, with
-  and without the Jacobian (and the values-only evaluation is the full one's); the
-  partials w.r.t. the release state and the block's Jacobian agree with the reference's
-  to 1e-13 and 1e-12 of each row's largest entry (complex-step rounding; numpy's complex
-  products use FMAs, the kernels do not).
+  seeded perturbations of them: the block's values, its partials w.r.t. the release state
+  and its Jacobian are the reference's bit for bit, with and without the Jacobian (and the
+  values-only evaluation is the full one's), so the plans are the same. The partials
+  are so where numpy multiplies complex numbers as the kernels do, with fused
+  multiply-adds (its SIMD loops on a CPU with FMA3; probed below); elsewhere they may
+  differ in their last bits, and must agree to 1e-13 (partials) and 1e-12 (Jacobian) of
+  each row's largest entry.
 * At seeded random release states (wider than any start reaches), the same.
 * The planner evaluates the compiled kernels (the reference is not called), values alone
   without the partials; the relaxed problems' flight Jacobian against finite differences
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -35,8 +38,54 @@ from dynmanip_core.planner import apply_overrides, initial_guesses, make_problem
 from dynmanip_core.problem import complex_step
 
 LIB = load_library()
-PARTIALS_RTOL = 1e-13  # of the row's largest partial
-JACOBIAN_RTOL = 1e-12  # of the row's largest Jacobian entry
+PARTIALS_RTOL = 1e-13  # of the row's largest partial, where numpy's products round otherwise
+JACOBIAN_RTOL = 1e-12  # of the row's largest Jacobian entry, the same
+
+
+def _fma(x, y, z):
+    return float(Fraction(x) * Fraction(y) + Fraction(z))
+
+
+def _numpy_multiplies_complex_numbers_with_fmas():
+    """Whether numpy's complex products are (fma(ar, br, -(ai bi)), fma(ar, bi, ai br)),
+    as the kernels compute them (_flight_numba._mul), in the layouts the reference's
+    broadcasting uses (contiguous, a broadcast operand, a scalar)."""
+    rng = np.random.default_rng(2)
+
+    def c(shape):
+        return rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
+    for a, b in ((c((6, 1)), c((6, 1))), (c((4, 1, 1, 1)), c((6, 1, 5))), (c((6, 1)), c(()))):
+        got = a * b
+        a, b = np.broadcast_arrays(a, b)
+        want = [complex(_fma(x.real, y.real, -(x.imag * y.imag)),
+                        _fma(x.real, y.imag, x.imag * y.real))
+                for x, y in zip(a.ravel(), b.ravel())]
+        if not _bits_equal(got.ravel(), np.array(want)):
+            return False
+    return True
+
+
+def _bits_equal(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+NUMPY_FMA = _numpy_multiplies_complex_numbers_with_fmas()
+
+
+def test_numpy_multiplies_complex_numbers_as_the_kernels():
+    """Where it does not, the reference's partials differ from the kernels' in their last
+    bits, and the checks below compare them to a tolerance instead."""
+    if not NUMPY_FMA:
+        pytest.skip("numpy's complex products here are not fma(ar, br, -(ai bi)), "
+                    "fma(ar, bi, ai br): the reference's partials differ in their last bits")
+
+
+def _same(a, ref, rtol):
+    """a is ref bit for bit (where NUMPY_FMA), or within rtol of each row's largest."""
+    if NUMPY_FMA:
+        return _bits_equal(a, ref)
+    return a.shape == ref.shape and _row_close(a, ref, rtol).all()
 
 
 def shipped_flight_tasks():
@@ -123,11 +172,6 @@ def _row_close(a, ref, rtol):
     return np.abs(a - ref) <= rtol * scale
 
 
-def _bits_equal(a, b):
-    a, b = np.asarray(a), np.asarray(b)
-    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
-
-
 def _release_inputs(problem, it):
     (u, _) = it["end"]
     if problem.contact_phases[-1] == "roll":
@@ -141,22 +185,22 @@ def _release_inputs(problem, it):
 
 def _check_release_state(problem, kernel, fun_r, x):
     """Kernel against reference at release state x: values bit for bit (both kernels),
-    partials to PARTIALS_RTOL."""
+    partials too (see _same)."""
     vals, parts = kernel.jacobian(*x)
     ref_vals, ref_parts = complex_step(fun_r, [np.array([q]) for q in x])
     ref_vals1, _ = complex_step(fun_r, [np.array([q]) for q in x], values_only=True)
     assert _bits_equal(ref_vals[:, 0], ref_vals1[:, 0])
     assert _bits_equal(vals, ref_vals[:, 0]), np.nonzero(vals != ref_vals[:, 0])
     assert _bits_equal(kernel.values(*x), vals)
-    ok = _row_close(parts, ref_parts[:, 0], PARTIALS_RTOL)
-    assert ok.all(), (x, np.argwhere(~ok)[:5])
+    assert _same(parts, ref_parts[:, 0], PARTIALS_RTOL), \
+        (x, np.argwhere(parts != ref_parts[:, 0])[:5])
 
 
 @pytest.mark.parametrize("case", CASES, ids=IDS)
 def test_block_is_the_reference_s_at_the_starts(case):
     """The planner's flight block (compiled) against the reference at every start and at
-    perturbations of them: values bit for bit, with and without the Jacobian; Jacobian to
-    JACOBIAN_RTOL of each row's largest entry."""
+    perturbations of them: values bit for bit, with and without the Jacobian; the Jacobian
+    too (see _same)."""
     _, task, options = case
     for problem in _problems(task, options):
         fun_r, n_goal, n_catch = problem._release_fun_reference()
@@ -167,8 +211,7 @@ def test_block_is_the_reference_s_at_the_starts(case):
             ref_vals, ref_jac = problem._flight_eval_reference(it)
             assert vals.shape == (n_goal + n_catch,) and jac.shape == (vals.size, problem.n)
             assert _bits_equal(vals, ref_vals)
-            ok = _row_close(jac, ref_jac, JACOBIAN_RTOL)
-            assert ok.all(), np.argwhere(~ok)[:5]
+            assert _same(jac, ref_jac, JACOBIAN_RTOL), np.argwhere(jac != ref_jac)[:5]
             it["values_only"] = True
             try:
                 v_only, none = problem._flight_eval(it)
