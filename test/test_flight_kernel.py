@@ -19,8 +19,8 @@
 * The planner evaluates the compiled kernels (the reference is not called), values alone
   without the partials; the relaxed problems' flight Jacobian against finite differences
   of the NLP (test_planner.py checks every block of the whole problems so); after
-  problem.warm_up_flight no evaluation, re-check or plan record needs a new compiled
-  specialisation.
+  problem.warm_up_flight or planner.warm_up no evaluation, re-check or plan record needs a
+  new compiled specialisation.
 """
 from __future__ import annotations
 
@@ -282,14 +282,17 @@ def test_relaxed_flight_jacobian_against_finite_differences(name):
             assert not bad.any(), (block, k, tp._describe(bad, fd[block].J, fd[block]))
 
 
-def test_warm_up_flight_loads_every_kernel_signature_the_planner_uses():
-    """After problem.warm_up_flight the flight tasks' NLPs (values, Jacobians, relaxed
-    stages), their re-checks and plan records need no new compiled specialisation."""
-    from dynmanip_core import _flight_numba
+@pytest.mark.parametrize("warm_up", ["problem.warm_up_flight", "planner.warm_up"])
+def test_warm_up_loads_every_flight_kernel_signature_the_planner_uses(warm_up):
+    """After problem.warm_up_flight (or planner.warm_up, which the planner's worker process
+    calls as it starts) the flight tasks' NLPs (values, Jacobians, relaxed stages), their
+    re-checks and plan records need no new compiled specialisation of the flight
+    kernels."""
+    from dynmanip_core import _flight_numba, planner
     from dynmanip_core.planner import build_plan
-    from dynmanip_core.problem import warm_up_flight
     from dynmanip_core.recheck import recheck
-    warm_up_flight()
+    {"problem.warm_up_flight": problem_module.warm_up_flight,
+     "planner.warm_up": planner.warm_up}[warm_up]()
     kernels = (_flight_numba.flight_values, _flight_numba.flight_jacobian)
     before = [len(k.signatures) for k in kernels]
     assert before == [1, 1]
