@@ -1,7 +1,7 @@
 """dynmanip_core: mechanics, planning, simulation and analysis for dynamic nonprehensile
 manipulation with a one-joint arm (Lynch and Mason 1996), in Python on numpy and scipy (the
-roll's RK4 integration and the NLP's flight block compiled with numba).  This package never imports rclpy; the ROS 2
-nodes live in ``dynmanip_ros``.
+B-spline, the roll's RK4 integration and the NLP's per-sample and flight rows compiled with
+numba).  This package never imports rclpy; the ROS 2 nodes live in ``dynmanip_ros``.
 
 Modules: :mod:`.model` (records), :mod:`.config` (config/*.yaml), :mod:`.kinematics`,
 :mod:`.contact` (friction cones), :mod:`.roll` (pin-joint roll), :mod:`.flight`,
