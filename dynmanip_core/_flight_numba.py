@@ -60,9 +60,10 @@ import math
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba.core import cgutils, types
-from numba.extending import intrinsic, overload
+from numba.core import types
+from numba.extending import overload
+
+from ._roll_numba import _fma  # a * b + c with one rounding (llvm.fma)
 
 # The layout of ``prm``: scalars of the problem, in this order.
 PARAMS = (
@@ -138,18 +139,6 @@ def _cos_sin(z):
 def _sqrt(z):
     """The principal square root."""
     raise NotImplementedError
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """a * b + c with a single rounding (LLVM ``llvm.fma.f64``; as in _roll_numba)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType()] * 3)
-        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.fma.f64")
-        return builder.call(fn, args)
-    return sig, codegen
 
 
 @overload(_mul)

@@ -218,6 +218,18 @@ def _obstacle_row(ct, st, vx, vy, ob, scale):
     return best
 
 
+@numba.njit(cache=True, inline="always")
+def _store(row, vals, parts, i, j, h, full):
+    """Copy j's rows at sample i out: their real parts (copy 0) as the values, their
+    imaginary parts / h as the partials by input j."""
+    if j == 0:
+        for r in range(row.shape[0]):
+            vals[r, i] = row[r, 0]
+    if full:
+        for r in range(row.shape[0]):
+            parts[r, j, i] = row[r, 1] / h
+
+
 @numba.njit(cache=True, error_model="numpy")
 def grasp_rows(u, mu, par, vlx, vly, obst, h, full):
     """The grasp block's rows at every sample (``ManipulationProblem._grasp_sample``): end
@@ -278,12 +290,7 @@ def grasp_rows(u, mu, par, vlx, vly, obst, h, full):
                     _put(vy, q, _add((vly[q], 0.0), zero))
                 for o in range(n_obs):
                     _put(row, 6 + o, _obstacle_row(ct, st, vx, vy, obst[o], clear))
-            if j == 0:
-                for r in range(nr):
-                    vals[r, i] = row[r, 0]
-            if full:
-                for r in range(nr):
-                    parts[r, j, i] = row[r, 1] / h
+            _store(row, vals, parts, i, j, h, full)
     return vals, parts
 
 
@@ -354,12 +361,7 @@ def roll_rows(u, psi, dpsi, mu, par, verts, obst, h, full):
                     _put(vy, q, _add(_add(cy, _mulr(sb, VX)), _mulr(cb, VY)))
                 for o in range(n_obs):
                     _put(row, 6 + o, _obstacle_row(ct, st, vx, vy, obst[o], clear))
-            if j == 0:
-                for r in range(nr):
-                    vals[r, i] = row[r, 0]
-            if full:
-                for r in range(nr):
-                    parts[r, j, i] = row[r, 1] / h
+            _store(row, vals, parts, i, j, h, full)
     return vals, parts
 
 
