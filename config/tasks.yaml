@@ -126,7 +126,7 @@ tasks:
   # What binds the plan's mu (1.23) are the roll's friction cones early in the roll, with the
   # cube still nearly flush; the flat landing itself needs only |v_x / v_y| ~ 0.06 (README).
   # assumption (planner row, README "Known gaps"): the roll begins exactly as vertex 0's
-  # normal force reaches zero (roll_exact_onset; mu 1.017 instead of 1.0025).  Without it
+  # normal force reaches zero (roll_exact_onset; mu 1.012 instead of 1.0025).  Without it
   # the roll began 2.6 ms late in replay, and the cube, ahead of its plan by 17 mrad at the
   # release, needed friction 1.05 x mu in the last 0.7 ms before it (roll-slip at 1.05 x).
   rolling_throw:
