@@ -78,13 +78,15 @@ def _kernels():
 
 
 def _orders_array(orders) -> np.ndarray:
-    orders = tuple(int(k) for k in orders)
-    arr = _ORDERS.get(orders)
+    """``orders`` as the kernel's int64 array (memoised: the planner's few tuples)."""
+    arr = _ORDERS.get(orders) if isinstance(orders, tuple) else None
     if arr is None:
-        if any(not 0 <= k <= 3 for k in orders):
-            raise ValueError(f"derivative orders must be 0..3, got {orders}")
-        arr = np.array(orders, dtype=np.int64)
-        _ORDERS[orders] = arr
+        key = tuple(int(k) for k in orders)
+        if any(not 0 <= k <= 3 for k in key):
+            raise ValueError(f"derivative orders must be 0..3, got {key}")
+        arr = np.array(key, dtype=np.int64)
+        if isinstance(orders, tuple) and len(_ORDERS) < 64:
+            _ORDERS[orders] = arr
     return arr
 
 
@@ -132,8 +134,10 @@ class UniformCubicBSpline:
         (:mod:`dynmanip_core._bspline_numba`)."""
         if not T > 0:
             raise ValueError(f"duration T must be > 0, got {T!r}")
-        k = _kernels()
-        t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))
+        k = _KERNELS or _kernels()
+        if not (type(t) is np.ndarray and t.ndim == 1 and t.dtype == np.float64
+                and t.flags.c_contiguous):
+            t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))
         return k.bases(t, float(T), self.n_segments, self.n_knots, _orders_array(orders),
                        _POWER_COEFFS, _DERIV_ARRAY)
 
