@@ -50,6 +50,11 @@ ensure_venv() {
             "${dynmanip_venv}/bin/python" -m pip install --quiet --quiet --disable-pip-version-check \
                 -r requirements-dev.txt
         )
+        # numba compiles the planner's kernels once and caches them in dynmanip_core's
+        # __pycache__: do it here, not in the first plan (a source change recompiles the
+        # kernels it touches at their first use)
+        echo "dynmanip: compiling the planner's kernels (numba, once per install: about 40 s)" >&2
+        "${dynmanip_venv}/bin/python" -c 'from dynmanip_core.planner import warm_up; warm_up()'
         echo "${stamp}" >"${dynmanip_venv}/.dynmanip-stamp"
     fi
 
