@@ -394,13 +394,27 @@ def make_problems(arm, obj, task: Task, options: dict | None):
 
 
 def run_start(problem: ManipulationProblem, relaxed, i: int, kind: str, z0) -> dict:
-    """Start i of a multi-start (its two stages if ``relaxed``), re-checked: its record."""
+    """Start i of a multi-start (its two stages if ``relaxed``), re-checked: its record.
+
+    A first stage that ends infeasible with mu at its upper bound ends the start there: the
+    whole problem has every row of the relaxed one, and the relaxed one could not be met even
+    with the most friction allowed (its status then says so)."""
     if relaxed is not None:
         stage = solve_start(relaxed, z0)
-        run = solve_start(problem, stage["z"])
-        run["iterations"] += stage["iterations"]
-        run["evaluations"] += stage["evaluations"]
-        run["time"] += stage["time"]
+        mu = float(relaxed.unpack(stage["z"])[2])
+        if (relaxed.mu_free and stage["nlp_violation"] > 1e-6
+                and mu >= relaxed.task.mu_max * (1.0 - 1e-9)):
+            run = dict(stage, status=11,
+                       message=f"the first stage (no touchdown rows) ended infeasible (by "
+                               f"{stage['nlp_violation']:.3g}) at mu_max {mu:g}: the whole "
+                               f"problem was not tried",
+                       objective=float(problem.objective_value(stage["z"])),
+                       nlp_violation=nlp_violation(problem, stage["z"]))
+        else:
+            run = solve_start(problem, stage["z"])
+            run["iterations"] += stage["iterations"]
+            run["evaluations"] += stage["evaluations"]
+            run["time"] += stage["time"]
     else:
         run = solve_start(problem, z0)
     chk = recheck(problem, run["z"])

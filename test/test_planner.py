@@ -802,6 +802,22 @@ def test_no_feasible_start_brings_retry_batches_of_random_starts():
     assert plan(LIB, "carry", n_random=1).solver["batches"] == 1
 
 
+def test_a_first_stage_stuck_at_mu_max_ends_its_start():
+    # the rolling throw's first shaped start: its relaxed stage (no touchdown rows) ends
+    # infeasible with mu at mu_max 3.0, so the whole problem is not tried from there
+    from dynmanip_core.planner import make_problems, run_start
+    task = LIB.tasks["rolling_throw"]
+    problem, relaxed = make_problems(LIB.arm, LIB.objects[task.object], task, None)
+    z0 = initial_guesses(problem)[0][1]
+    run = run_start(problem, relaxed, 0, "shaped", z0)
+    assert run["status"] == 11 and "at mu_max 3" in run["message"]
+    assert run["mu"] == pytest.approx(task.mu_max) and not run["feasible"]
+    assert run["nlp_violation"] > 1e-6
+    stage = solve_start(relaxed, z0)
+    assert run["iterations"] == stage["iterations"]
+    assert np.array_equal(run["z"], stage["z"])
+
+
 UNREACHABLE = [
     # (task, overrides, a constraint the failure message must name)
     ("carry", {"theta_end": (3.5, 3.5)}, "end_angle"),  # beyond the joint limit, 3 rad
