@@ -99,7 +99,7 @@ PLANNER_DEFAULTS = {
     "restore_tol": None,  # stop the feasibility restoration once every NLP row is within
     #                       this (None: the least squares runs to its own convergence;
     #                       1e-6, SLSQP's feasible tolerance, saves evaluations but changes
-    #                       plans, and the demo's roll then finds no feasible start)
+    #                       plans, and gains little: README "Known gaps")
 }
 
 
