@@ -219,6 +219,14 @@ def _obstacle_row(ct, st, vx, vy, ob, scale):
 
 
 @numba.njit(cache=True, inline="always")
+def _buffers(nr, k, p, nv, full):
+    """A kernel's outputs and work rows: values (nr, p), partials (nr, k, p) (k = 0 when
+    values alone), one sample's rows as (re, im) pairs, the vertices' x and y pairs."""
+    return (np.empty((nr, p)), np.empty((nr, k if full else 0, p)), np.empty((nr, 2)),
+            np.empty((nv, 2)), np.empty((nv, 2)))
+
+
+@numba.njit(cache=True, inline="always")
 def _store(row, vals, parts, i, j, h, full):
     """Copy j's rows at sample i out: their real parts (copy 0) as the values, their
     imaginary parts / h as the partials by input j."""
@@ -246,16 +254,9 @@ def grasp_rows(u, mu, par, vlx, vly, obst, h, full):
     keep_mu, c0, c1, t0, t1, n0, n1 = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
     m, I, q10, q11, L, J_arm, visc = par[7], par[8], par[9], par[10], par[11], par[12], par[13]
     tau_lim, mg, peak, G, clear = par[14], par[15], par[16], par[17], par[18]
-    p = u.shape[1]
-    n_obs = obst.shape[0]
-    nv = vlx.shape[0]
-    nr = 6 + n_obs
+    p, n_obs, nv = u.shape[1], obst.shape[0], vlx.shape[0]
     nk = 4 if full else 1
-    vals = np.empty((nr, p))
-    parts = np.empty((nr, 4 if full else 0, p))
-    row = np.empty((nr, 2))
-    vx = np.empty((nv, 2))
-    vy = np.empty((nv, 2))
+    vals, parts, row, vx, vy = _buffers(6 + n_obs, 4, p, nv, full)
     hyp = _hyperbolic(h)
     for i in range(p):
         x_th = u[0, i] + 0.0  # the real parts of x + (0 or i h), as complex_step's
@@ -309,16 +310,9 @@ def roll_rows(u, psi, dpsi, mu, par, verts, obst, h, full):
     m, t0, t1, n0, n1, J_arm, visc = par[7], par[8], par[9], par[10], par[11], par[12], par[13]
     m_rho2, tau_lim, peak, mg, e = par[14], par[15], par[16], par[17], par[18]
     lo, hi, G, clear = par[19], par[20], par[21], par[22]
-    p = u.shape[1]
-    n_obs = obst.shape[0]
-    nv = verts.shape[0]
-    nr = 6 + n_obs
+    p, n_obs, nv = u.shape[1], obst.shape[0], verts.shape[0]
     nk = 6 if full else 1
-    vals = np.empty((nr, p))
-    parts = np.empty((nr, 6 if full else 0, p))
-    row = np.empty((nr, 2))
-    vx = np.empty((nv, 2))
-    vy = np.empty((nv, 2))
+    vals, parts, row, vx, vy = _buffers(6 + n_obs, 6, p, nv, full)
     hyp = _hyperbolic(h)
     for i in range(p):
         x_th, x_psi = u[0, i] + 0.0, psi[i] + 0.0
