@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled import kernels
+
 # Rows: power of tau (1, tau, tau^2, tau^3); columns: the four basis functions B0..B3.
 _POWER_COEFFS = np.array([
     [1.0, 4.0, 1.0, 0.0],
@@ -64,17 +66,7 @@ def _row_starts(n, K):
     return starts
 
 
-_KERNELS = None
 _ORDERS: dict = {}
-
-
-def _kernels():
-    """The compiled kernels (imported on first use: numba takes 0.2 s to import)."""
-    global _KERNELS
-    if _KERNELS is None:
-        from . import _bspline_numba
-        _KERNELS = _bspline_numba
-    return _KERNELS
 
 
 def _orders_array(orders) -> np.ndarray:
@@ -98,7 +90,8 @@ def warm_up():
     spline = UniformCubicBSpline(5)
     t = np.linspace(0.0, 1.0, 3)
     B = spline.bases_array(t, 1.0, (0, 1, 2, 3))
-    _kernels().arm_derivatives(B, B @ np.zeros(5), 1.0, t, np.zeros((3, 6)), np.zeros(6))
+    kernels("_bspline_numba").arm_derivatives(B, B @ np.zeros(5), 1.0, t, np.zeros((3, 6)),
+                                              np.zeros(6))
 
 
 class UniformCubicBSpline:
@@ -134,7 +127,7 @@ class UniformCubicBSpline:
         (:mod:`dynmanip_core._bspline_numba`)."""
         if not T > 0:
             raise ValueError(f"duration T must be > 0, got {T!r}")
-        k = _KERNELS or _kernels()
+        k = kernels("_bspline_numba")
         if not (type(t) is np.ndarray and t.ndim == 1 and t.dtype == np.float64
                 and t.flags.c_contiguous):
             t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bspline import UniformCubicBSpline
+from .compiled import kernels
 from .config import phase_keys
 from .contact import edge_contact, flush_angle, pose_on_surface, roll_bounds
 from .model import GRAVITY, Arm, CatchGoal, RigidObject, StateGoal, Task
@@ -136,17 +137,6 @@ def complex_step(fun, inputs, n_out_axis_first=True, values_only=False):
 
 
 _PERTURBATIONS: dict = {}
-_kernels = None  # dynmanip_core._sample_numba, imported by the first block evaluation
-
-
-def _sample_kernels():
-    global _kernels
-    if _kernels is None:
-        from . import _sample_numba
-        _kernels = _sample_numba
-    return _kernels
-
-
 def warm_up():
     """Load the planner's compiled kernels now: those of the grasp, roll and roll-landing
     blocks (:mod:`dynmanip_core._sample_numba`) for every type signature the NLP passes
@@ -157,7 +147,7 @@ def warm_up():
     from .roll import warm_up as warm_up_roll
     warm_up_roll()
     warm_up_flight()
-    k = _sample_kernels()
+    k = kernels("_sample_numba")
     u = np.ones((4, 7))[:3]  # a grasp's arm samples: rows of (4, m), C-contiguous
     y = np.ones((4, 2))  # the roll's states from RK4, psi and dpsi its strided columns
     vl, verts, obst = np.ones(4), np.ones((4, 2)), np.ones((1, 8))
@@ -298,17 +288,6 @@ def sticking_impulse(rx, ry, vx, vy, m, I):
     return -(k22 * vx - k12 * vy) / det, -(-k12 * vx + k11 * vy) / det
 
 
-_flight_kernel_module = None  # dynmanip_core._flight_numba, imported on first use
-
-
-def _flight_kernels():
-    global _flight_kernel_module
-    if _flight_kernel_module is None:
-        from . import _flight_numba
-        _flight_kernel_module = _flight_numba
-    return _flight_kernel_module
-
-
 class _FlightKernel:
     """A problem's flight block compiled (:mod:`dynmanip_core._flight_numba`): the rows of
     :meth:`ManipulationProblem._release_fun_reference` at one release state, their values
@@ -323,20 +302,20 @@ class _FlightKernel:
 
     def _arguments(self):
         if self._args is None:
-            self._args = _flight_kernels().pack(*self._spec)
+            self._args = kernels("_flight_numba").pack(*self._spec)
         return self._args
 
     def values(self, th, dth, psi, dpsi, tf, mu):
         """The rows' values (m,)."""
         args = self._arguments()
-        return _flight_kernel_module.flight_values(float(th), float(dth), float(psi),
+        return kernels("_flight_numba").flight_values(float(th), float(dth), float(psi),
                                                    float(dpsi), float(tf), float(mu), *args)
 
     def jacobian(self, th, dth, psi, dpsi, tf, mu):
         """The rows' values (m,), the same as :meth:`values`, and their partials (m, 6)
         w.r.t. (th, dth, psi, dpsi, tf, mu)."""
         args = self._arguments()
-        return _flight_kernel_module.flight_jacobian(float(th), float(dth), float(psi),
+        return kernels("_flight_numba").flight_jacobian(float(th), float(dth), float(psi),
                                                      float(dpsi), float(tf), float(mu), *args)
 
 
@@ -520,8 +499,7 @@ class ManipulationProblem:
 
     def _arm_derivatives(self, B, vals, T, t, dt_dz, dT_dz):
         """Total derivatives (3, m, n) of theta, dtheta, ddtheta at times t."""
-        from .bspline import _kernels
-        return _kernels().arm_derivatives(B, vals, float(T), t, dt_dz, dT_dz)
+        return kernels("_bspline_numba").arm_derivatives(B, vals, float(T), t, dt_dz, dT_dz)
 
     def _arm_samples(self, knots, T, t, dt_dz, dT_dz):
         """theta, dtheta, ddtheta (3, m) at times t and their total derivatives (3, m, n)."""
@@ -750,8 +728,8 @@ class ManipulationProblem:
         obst = self._obstacle_table()
 
         def run(u, mu, values_only):
-            vals, parts = _sample_kernels().grasp_rows(u, mu, par, VLX, VLY, obst, CS_H,
-                                                       not values_only)
+            vals, parts = kernels("_sample_numba").grasp_rows(u, mu, par, VLX, VLY, obst,
+                                                              CS_H, not values_only)
             return vals, None if values_only else parts.transpose(0, 2, 1)
         return run
 
@@ -819,8 +797,8 @@ class ManipulationProblem:
         obst = self._obstacle_table()
 
         def run(u, psi, dpsi, mu, values_only):
-            vals, parts = _sample_kernels().roll_rows(u, psi, dpsi, mu, par, verts, obst, CS_H,
-                                                      not values_only)
+            vals, parts = kernels("_sample_numba").roll_rows(u, psi, dpsi, mu, par, verts,
+                                                             obst, CS_H, not values_only)
             return vals, None if values_only else parts.transpose(0, 2, 1)
         return run
 
@@ -1058,8 +1036,8 @@ class ManipulationProblem:
                         sense, keep, scale], dtype=float)
 
         def run(th, dth, ddth, psi, dpsi, mu, values_only):
-            vals, parts = _sample_kernels().landing_rows(th, dth, ddth, psi, dpsi, mu, par,
-                                                         CS_H, not values_only)
+            vals, parts = kernels("_sample_numba").landing_rows(
+                th, dth, ddth, psi, dpsi, mu, par, CS_H, not values_only)
             return vals, None if values_only else parts
         return run
 

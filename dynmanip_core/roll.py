@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .compiled import kernels
 from .model import GRAVITY, RigidObject, Surface, cross2, perp, rot
 
 
@@ -139,17 +140,6 @@ def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0
     return run.y, run.sensitivities(du_half, dh, dy0)
 
 
-_kernels = None  # dynmanip_core._roll_numba, imported by the first RollRK4
-
-
-def _roll_kernels():
-    global _kernels
-    if _kernels is None:
-        from . import _roll_numba
-        _kernels = _roll_numba
-    return _kernels
-
-
 def warm_up():
     """Load the compiled kernels of :class:`RollRK4` now (from numba's cache in about 0.3 s,
     or compile them, once per machine and source change, in a few seconds) for every array
@@ -190,7 +180,7 @@ class RollRK4:
     """
 
     def __init__(self, geom: RollGeometry, u_half, h, y0):
-        k = _roll_kernels()
+        k = kernels("_roll_numba")
         self.N, self.h = (len(u_half) - 1) // 2, h
         self._geom = (float(geom.P[0]), float(geom.P[1]), geom.rho ** 2 + geom.r2)
         Px, Py, D = self._geom
@@ -203,7 +193,7 @@ class RollRK4:
         """dy (N + 1, 2, n): the derivatives of ``y`` w.r.t. z, given du_half (2N + 1, 3, n)
         = d u_half / dz, dh (n,) = dh/dz and dy0 (2, n) = dy0/dz."""
         Px, Py, D = self._geom
-        return _roll_kernels().rk4_sensitivities(
+        return kernels("_roll_numba").rk4_sensitivities(
             self._rec, self._arm, np.asarray(du_half, dtype=float),
             np.asarray(dh, dtype=float), np.asarray(dy0, dtype=float), float(self.h), Px,
             Py, D, GRAVITY)
