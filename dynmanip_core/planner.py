@@ -34,6 +34,8 @@ SAMPLE_DT = 1e-3  # s, plan file sampling
 # sampled on both sides, this far apart, so that interpolating the plan keeps it a step; the
 # ROS trajectory and the executor's setpoints keep such pairs (ArmTrajectory.steps)
 BREAK_DT = 1e-6
+# the largest violation of the NLP's own (scaled) rows at which an iterate counts as feasible
+FEASIBLE_TOL = 1e-6
 HOLD = 0.5  # s of rest appended after the motion
 
 
@@ -198,7 +200,7 @@ def nlp_violation(problem: ManipulationProblem, z) -> float:
 
 
 def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = True,
-                rounds: int = 2, feasible_tol: float = 1e-6):
+                rounds: int = 2, feasible_tol: float = FEASIBLE_TOL):
     """One start: feasibility restoration, then SLSQP; if SLSQP stops at an infeasible
     point, restore from there and run it again (``rounds`` times at most).
 
@@ -402,7 +404,7 @@ def run_start(problem: ManipulationProblem, relaxed, i: int, kind: str, z0) -> d
     if relaxed is not None:
         stage = solve_start(relaxed, z0)
         mu = float(relaxed.unpack(stage["z"])[2])
-        if (relaxed.mu_free and stage["nlp_violation"] > 1e-6
+        if (relaxed.mu_free and stage["nlp_violation"] > FEASIBLE_TOL
                 and mu >= relaxed.task.mu_max * (1.0 - 1e-9)):
             run = dict(stage, status=11,
                        message=f"the first stage (no touchdown rows) ended infeasible (by "

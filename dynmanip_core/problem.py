@@ -638,15 +638,11 @@ class ManipulationProblem:
         out = []
         ct, st = np.cos(th), np.sin(th)
         scale = self.opts["clearance_scale"]
-        for ob in self.task.obstacles:
-            a, b = np.asarray(ob.start, float), np.asarray(ob.end, float)
-            L = float(np.hypot(*(b - a)))
-            tx, ty = (b - a) / L
-            nx, ny = -ty, tx
-            wx, wy = ct * vx - st * vy - a[0], st * vx + ct * vy - a[1]
+        for a0, a1, tx, ty, nx, ny, L, thickness in self._obstacle_table():
+            wx, wy = ct * vx - st * vy - a0, st * vx + ct * vy - a1
             along = wx * tx + wy * ty
             height = wx * nx + wy * ny
-            over = (along.real >= 0) & (along.real <= L) & (height.real > -ob.thickness)
+            over = (along.real >= 0) & (along.real <= L) & (height.real > -thickness)
             out.append(_cmin(np.where(over, height / scale, 1.0 + 0.0 * height)))  # the
             # lowest vertex over this obstacle
         return out
@@ -659,8 +655,9 @@ class ManipulationProblem:
         return VLX[ax] + zero, VLY[ax] + zero
 
     def _obstacle_table(self):
-        """The task's obstacles as rows (a0, a1, tx, ty, nx, ny, L, thickness) for the
-        compiled kernels (the constants of :meth:`_obstacle_terms`, computed as it does)."""
+        """The task's obstacles as rows (a0, a1, tx, ty, nx, ny, L, thickness): start, unit
+        tangent and normal, length, thickness (:meth:`_obstacle_terms` and the compiled
+        kernels read them)."""
         rows = []
         for ob in self.task.obstacles:
             a, b = np.asarray(ob.start, float), np.asarray(ob.end, float)

@@ -18,7 +18,6 @@ import time
 
 import pytest
 
-from dynmanip_core import start_pool
 from dynmanip_core.config import load_library
 from dynmanip_core.planner import initial_guesses, make_problems, plan
 from dynmanip_core.start_pool import POOL, StartPoolError, check_workers
