@@ -45,8 +45,8 @@ def register(subparsers):
     d.add_argument("--out", default="out", help="folder for the plots and demo.json "
                                                 "(default: %(default)s)")
     d.add_argument("--no-plots", action="store_true", help="do not draw plots")
-    # The demo sequence plans in about 30 to 45 s inside the bring-up (the planner's worker
-    # process; README); the default leaves room for a machine loaded several times over.
+    # The demo sequence plans in about 9 s inside the bring-up (the planner's worker
+    # process; README); the default leaves room for a machine loaded many times over.
     d.add_argument("--plan-timeout", type=float, default=900.0,
                    help="longest wait for one plan, s (default: %(default)s)")
     d.set_defaults(func=run_demo)
