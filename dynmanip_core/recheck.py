@@ -100,6 +100,40 @@ def _onset_delay(problem, g, arm_state, t_roll, window=0.01, step=1e-5) -> float
     return float(t[down[0]] - t_roll) if len(down) else window
 
 
+def _roll_on_knot_grid(geom, arm_state, start, d, T, n_segments, N, y0):
+    """The roll from ``start`` for ``d`` seconds by RK4 on N uniform steps, each step that
+    holds a knot time of the arm's spline (j T / n_segments) split there in two.
+
+    The arm's acceleration is piecewise linear in time, its jerk jumps at the knot times; an
+    RK4 step across such a kink is only second-order accurate, and the pivoting object (an
+    inverted pendulum, errors growing ~e^(12 t)) amplifies that error: on the uniform grid
+    alone the rolling throw's release angle moved by 2 to 5 mrad each time the steps were
+    halved.  Split at the kinks, every step is smooth and the steps converge at RK4's fourth
+    order.  The uniform nodes (which hold the solver's roll samples) are all kept.
+    Returns the node times (n,) and the states (n, 2) there."""
+    nodes = start + d * np.arange(N + 1) / N
+    h = d / N
+    for j in range(1, n_segments):
+        tk = j * T / n_segments
+        if start < tk < start + d and np.min(np.abs(nodes - tk)) > 1e-9 * h:
+            nodes = np.insert(nodes, np.searchsorted(nodes, tk), tk)
+    steps = np.diff(nodes)
+    times, states = [nodes[:1]], [np.array([y0], dtype=float)]
+    i = 0
+    while i < len(steps):  # runs of equal steps, one RK4 call each
+        j = i + 1
+        while j < len(steps) and abs(steps[j] - steps[i]) <= 1e-9 * h:
+            j += 1
+        n, step = j - i, (nodes[j] - nodes[i]) / (j - i)
+        t_half = nodes[i] + step * np.arange(2 * n + 1) / 2
+        y = integrate_roll(geom, np.stack(arm_state(t_half), -1), step,
+                           tuple(states[-1][-1]))
+        times.append(nodes[i + 1:j + 1])
+        states.append(y[1:])
+        i = j
+    return np.concatenate(times), np.concatenate(states)
+
+
 def recheck(problem, z, density: int = 4) -> dict:
     """Re-sample every constraint of ``problem`` at solution z.
 
@@ -144,11 +178,11 @@ def recheck(problem, z, density: int = 4) -> dict:
         if key == "roll":
             r = problem.roll
             geom = RollGeometry.make(obj, surf, r["vertex"], r["s"])
-            N = density * (problem.p_roll - 1)  # 4x the solver's roll rows
-            th_h = start + np.linspace(0.0, d, 2 * N + 1)
-            u_half = np.stack(arm_state(th_h), -1)
-            th, dth, ddth = u_half[::2].T  # at the roll's own (denser) grid
-            y = integrate_roll(geom, u_half, d / N, (r["psi0"], 0.0))
+            # 4x the solver's RK4 steps, on a grid through the spline's knot times
+            N = density * (task.samples - 1) * int(opts["roll_substeps"])
+            t_roll, y = _roll_on_knot_grid(geom, arm_state, start, d, T,
+                                           spline.n_segments, N, (r["psi0"], 0.0))
+            th, dth, ddth = arm_state(t_roll)
             psi, dpsi = y[:, 0], y[:, 1]
             dyn = roll_dynamics(geom, th, dth, ddth, psi, dpsi)
             margins = point_margins(dyn["F_S"], mu) / (obj.mass * GRAVITY)
@@ -162,7 +196,7 @@ def recheck(problem, z, density: int = 4) -> dict:
                 # the least roll rate, relative to the arm, in the roll's sense, on the
                 # dense grid: w_min once roll_rate_ramp into the roll, quadratic before
                 sense = np.sign(r["psi_goal"] - r["psi0"])
-                since = np.linspace(0.0, d, N + 1)
+                since = t_roll - start
                 need = opts["roll_min_rate"] * np.minimum(
                     1.0, since / opts["roll_rate_ramp"]) ** 2
                 add("roll.min_rate", np.max(need[1:] - sense * dpsi[1:]), "velocity")

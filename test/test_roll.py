@@ -494,3 +494,73 @@ def test_warm_up_loads_every_kernel_layout_the_planner_uses():
     chk = recheck(problem, z)
     build_plan(problem, z, {}, chk)
     assert [len(k.signatures) for k in kernels] == before
+
+
+# A design vector of the rolling throw that SLSQP returned as a solution (its start 1 at
+# ae5c4ac): the cube pivots near its balance for half a second and leaves at 12.7 rad/s, so
+# integration errors grow ~e^(12 t); on the solver's uniform grid its release angle is
+# 3.6 mrad off, and the re-check's uniform grid of the time was itself 1.8 mrad off.
+ROLLING_THROW_Z = [0.005241370266314838, -0.0026206851331574237, 0.005241370266314838,
+                   -0.7864679049988974, -0.6520680097788498, -0.9224595663712201,
+                   -0.6171302935041405, 0.13530162997118836, 1.059699489439703,
+                   0.4623961750066624, 0.5039443942580965, 0.2962371233479648,
+                   1.172375040050004]
+
+
+def _rolling_throw_arm():
+    """The rolling throw's roll geometry and the arm motion of ROLLING_THROW_Z."""
+    from dynmanip_core.problem import ManipulationProblem
+    lib = load_library()
+    task = lib.tasks["rolling_throw"]
+    problem = ManipulationProblem(lib.arm, lib.objects[task.object], task).add_defaults()
+    knots, dur, _ = problem.unpack(np.array(ROLLING_THROW_Z))
+    T = float(sum(dur[k] for k in problem.contact_phases))
+    spline = UniformCubicBSpline(task.knots)
+    r = problem.roll
+    geom = RollGeometry.make(problem.obj, problem.surface, r["vertex"], r["s"])
+    return geom, (lambda t: spline.evaluate(knots, T, t)), float(dur["g1"]), \
+        float(dur["roll"]), T, spline.n_segments, (r["psi0"], 0.0)
+
+
+def test_recheck_roll_grid_converges_at_fourth_order_to_an_adaptive_integration():
+    # the re-check's roll (RK4 split at the spline's knot times) against scipy's DOP853 at
+    # rtol 1e-12 on the same ODE (roll_dynamics, the arm from the spline): fourth order as
+    # the steps halve, where the uniform grid, whose steps straddle the knots' jerk jumps,
+    # is off by orders of magnitude more
+    from dynmanip_core.recheck import _roll_on_knot_grid
+    geom, arm_state, start, d, T, M, y0 = _rolling_throw_arm()
+    assert any(start < j * T / M < start + d for j in range(1, M))  # knots inside the roll
+
+    def rhs(t, y):
+        th, dth, ddth = arm_state(np.array([t]))[:, 0]
+        return [y[1], float(roll_dynamics(geom, th, dth, ddth, y[0], y[1])["ddpsi"])]
+    cuts = sorted({start, start + d} | {j * T / M for j in range(1, M)
+                                        if start < j * T / M < start + d})
+    y = np.array(y0, dtype=float)
+    for a, b in zip(cuts[:-1], cuts[1:]):  # the adaptive integrator, also across each kink
+        y = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+    errors = []
+    for N in (116, 232, 464):
+        t, ys = _roll_on_knot_grid(geom, arm_state, start, d, T, M, N, y0)
+        assert t[0] == start and t[-1] == pytest.approx(start + d, abs=1e-15)
+        assert np.all(np.diff(t) > 0)
+        errors.append(np.max(np.abs(ys[-1] - y)))
+    assert errors[-1] < 1e-7
+    assert errors[0] / errors[1] > 12 and errors[1] / errors[2] > 12  # 2^4 = 16
+    th_h = start + np.linspace(0.0, d, 2 * 464 + 1)
+    uniform = integrate_roll(geom, np.stack(arm_state(th_h), -1), d / 464, y0)[-1]
+    assert np.max(np.abs(uniform - y)) > 100 * errors[-1]
+
+
+def test_recheck_roll_grid_keeps_the_uniform_nodes():
+    # every uniform node (which hold the solver's roll samples) is a node of the split grid,
+    # and the knot times inside the roll are added
+    from dynmanip_core.recheck import _roll_on_knot_grid
+    geom, arm_state, start, d, T, M, y0 = _rolling_throw_arm()
+    N = 58
+    t, _ = _roll_on_knot_grid(geom, arm_state, start, d, T, M, N, y0)
+    uniform = start + d * np.arange(N + 1) / N
+    inside = [j * T / M for j in range(1, M) if start < j * T / M < start + d]
+    assert len(t) == N + 1 + len(inside)
+    assert np.min(np.abs(t[:, None] - uniform[None]), axis=0).max() < 1e-12
+    assert np.min(np.abs(t[:, None] - np.array(inside)[None]), axis=0).max() < 1e-12
