@@ -1,0 +1,131 @@
+"""Planner robustness benchmark: do the plans survive a change in the last bits of their starts?
+
+    python bench/bench_robustness.py [--tasks NAME ...] [--perturbations N] [--eps E]
+                                     [--processes P] [--json FILE] [--write FILE]
+
+Planning is deterministic, so one machine always finds the same plan.  Another machine (a
+different CPU, BLAS kernel or libm) rounds differently in the last bit, and SQP can amplify
+that into another path.  This benchmark imitates that: it plans each task once as configured
+and ``--perturbations`` more times (default 5) with every start multiplied by
+(1 + eps N(0, 1)) per entry (``--eps``, default 1e-9: far below anything physical; seeded, so
+the benchmark itself is repeatable), and reports per task how many of the runs found a plan,
+their mu (min, median, max), their feasible starts and their times.  For the rolling throw it
+also counts the plans whose mu is within 2 % of the geometric bound 1.0 (issue 3).
+
+The starts are perturbed by wrapping ``dynmanip_core.planner.initial_guesses`` (clipped to the
+bounds again afterwards).  Runs go to ``--processes`` worker processes (default 2), each
+planning with one start worker.  Prints progress lines to stderr and the Markdown report to
+stdout; ``--write FILE`` replaces the robustness section of FILE (between
+``<!-- robustness:begin -->`` and ``<!-- robustness:end -->``, appended if absent).
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import datetime
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from bench_common import ROOT, log, write_section  # bench/, beside this script
+
+BEGIN, END = "<!-- robustness:begin -->", "<!-- robustness:end -->"
+HEADING = "## Planner robustness (bench/bench_robustness.py)"
+TASKS = ("snatch", "throw", "roll", "rolling_throw", "demo_throw", "demo_roll",
+         "demo_rolling_throw")
+
+
+def _run(job):
+    """Plan one task with its starts perturbed by seed k (0: as configured)."""
+    name, k, eps = job
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    import numpy as np
+    from dynmanip_core import planner
+    from dynmanip_core.config import load_library
+
+    planner.warm_up()
+    original = getattr(planner, "_bench_original_guesses", planner.initial_guesses)
+    planner._bench_original_guesses = original
+
+    def perturbed(problem, n_random=4, seed=0):
+        starts = original(problem, n_random=n_random, seed=seed)
+        if k == 0:
+            return starts
+        rng = np.random.default_rng(1000 + k)
+        lo, hi = np.array(problem.bounds(), dtype=float).T
+        return [(kind, np.clip(z * (1.0 + eps * rng.standard_normal(z.size)), lo, hi))
+                for kind, z in starts]
+    planner.initial_guesses = perturbed
+    t0 = time.perf_counter()
+    p = planner.plan(load_library(), name, cache=False)
+    s = p.solver
+    return {"task": name, "perturbation": k, "success": bool(p.success),
+            "mu": float(p.mu) if p.success else None, "time": time.perf_counter() - t0,
+            "feasible_starts": int(s.get("feasible_starts", 0)),
+            "starts": int(s.get("starts", 0))}
+
+
+def report(runs, tasks, n_pert, eps) -> str:
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [f"Measured {now}: each task planned as configured and {n_pert} times with its "
+             f"starts scaled by (1 + {eps:g} N(0, 1)) per entry (seeded).", "",
+             "| task | plans found | mu min / median / max | as configured | "
+             "feasible starts (median) | time median |",
+             "|---|---|---|---|---|---|"]
+    for name in tasks:
+        rs = sorted((r for r in runs if r["task"] == name), key=lambda r: r["perturbation"])
+        mus = [r["mu"] for r in rs if r["success"]]
+        base = rs[0]
+        span = (f"{min(mus):.4f} / {statistics.median(mus):.4f} / {max(mus):.4f}"
+                if mus else "-")
+        lines.append(
+            f"| {name} | {len(mus)} of {len(rs)} | {span} | "
+            f"{'mu %.4f' % base['mu'] if base['success'] else 'no plan'} | "
+            f"{statistics.median(r['feasible_starts'] for r in rs):g} of "
+            f"{statistics.median(r['starts'] for r in rs):g} | "
+            f"{statistics.median(r['time'] for r in rs):.2f} s |")
+    rt = [r for r in runs if r["task"] == "rolling_throw"]
+    if rt:
+        near = sum(1 for r in rt if r["success"] and abs(r["mu"] - 1.0) <= 0.02)
+        lines += ["", f"Rolling throw: {near} of {len(rt)} runs plan with mu within 2 % of "
+                      f"the geometric bound 1.0."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS))
+    ap.add_argument("--perturbations", type=int, default=5)
+    ap.add_argument("--eps", type=float, default=1e-9)
+    ap.add_argument("--processes", type=int, default=2)
+    ap.add_argument("--json", metavar="FILE", default=None)
+    ap.add_argument("--write", metavar="FILE", default=None)
+    args = ap.parse_args(argv)
+    if args.perturbations < 0 or not args.eps > 0 or args.processes < 1:
+        ap.error("--perturbations must be >= 0, --eps > 0 and --processes >= 1")
+    jobs = [(name, k, args.eps) for name in args.tasks
+            for k in range(args.perturbations + 1)]
+    runs = []
+    t0 = time.perf_counter()
+    with cf.ProcessPoolExecutor(max_workers=args.processes) as pool:
+        for r in pool.map(_run, jobs):
+            runs.append(r)
+            log(f"[{len(runs)}/{len(jobs)} {time.perf_counter() - t0:6.1f} s] {r['task']} "
+                f"perturbation {r['perturbation']}: "
+                + (f"mu {r['mu']:.4f}" if r["success"] else "no plan")
+                + f", {r['feasible_starts']}/{r['starts']} starts feasible, "
+                  f"{r['time']:.2f} s")
+    body = report(runs, args.tasks, args.perturbations, args.eps)
+    print(body)
+    if args.json:
+        Path(args.json).write_text(json.dumps(runs, indent=1))
+    if args.write:
+        write_section(Path(args.write), BEGIN, END, HEADING, body)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
