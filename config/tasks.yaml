@@ -126,9 +126,13 @@ tasks:
   # What binds the plan's mu (1.23) are the roll's friction cones early in the roll, with the
   # cube still nearly flush; the flat landing itself needs only |v_x / v_y| ~ 0.06 (README).
   # assumption (planner row, README "Known gaps"): the roll begins exactly as vertex 0's
-  # normal force reaches zero (roll_exact_onset; mu 1.012 instead of 1.0025).  Without it
+  # normal force reaches zero (roll_exact_onset; mu 1.015 instead of 1.0025).  Without it
   # the roll began 2.6 ms late in replay, and the cube, ahead of its plan by 17 mrad at the
   # release, needed friction 1.05 x mu in the last 0.7 ms before it (roll-slip at 1.05 x).
+  # assumption (planner option, bench/RESULTS.md "Planner robustness"): a restoration may
+  # evaluate 200 times, not 60.  With 60 it often stopped short of the feasible set, and with
+  # the starts' last bits perturbed (1e-9) 8 of 10 runs found a plan, 4 of them within 2 % of
+  # mu 1.0 (1.0010 to 1.043); with 200, 10 of 10, 8 within 2 % (1.013 to 1.031).
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube
@@ -142,7 +146,7 @@ tasks:
       dtheta: 0.0
       contact: {surface: top, s: 0.80, edge: 0}
     roll: {to_edge: 1}
-    planner: {roll_exact_onset: true}
+    planner: {roll_exact_onset: true, restore_max_nfev: 200}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -3.141592653589793}
     limits:
@@ -208,9 +212,14 @@ tasks:
   # exactly as vertex 0's normal force reaches zero (roll_exact_onset) and turns at least
   # 1.5 rad/s relative to the arm once 0.25 s into it (roll_min_rate, roll_rate_ramp: the
   # least rate rises quadratically from rest).  A roll begun 4 ms late then lands within
-  # 6 ms of the plan, at 8.3 rad/s instead of 8.6 (model roll); the price is mu 1.632.
-  # (Rates 1.0, 1.2 and 2.0 rad/s, ramps 0.3 and 0.35 s, and either row alone found no plan
-  # in 8 starts.)
+  # 6 ms of the plan, at 8.3 rad/s instead of 8.6 (model roll); the price is mu 1.68 (1.632
+  # on the basin the 2-round solve found).  (Rates 1.0, 1.2 and 2.0 rad/s, ramps 0.3 and
+  # 0.35 s, and either row alone found no plan in 8 starts.)
+  # assumption (planner option, bench/RESULTS.md "Planner robustness"): 4 rounds of
+  # restoration and SLSQP per start, not 2.  Near its feasible set this roll's rows conflict at
+  # about 2e-3 and each round gains a little: with 2 rounds, 2 of 10 runs with the starts'
+  # last bits perturbed found a plan (1 start of 8 each); with 4, 10 of 10 (mu 1.681).
+  # 13 and 15 knots found plans as often, at mu 1.58 to 1.98.
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block
@@ -224,7 +233,8 @@ tasks:
       dtheta: 0.0
       contact: {surface: top, s: 0.85, edge: 0}
     roll: {to_edge: 1}
-    planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25}
+    planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25,
+              restore_rounds: 4}
     limits:
       theta_end: [-0.3, 0.3]
       durations:
@@ -236,6 +246,11 @@ tasks:
   # demo_rolling_throw: standing on its short face (edge 1 from s = 0.926 m) the block rolls
   # on its front corner (vertex 2), is released, turns half a revolution clockwise and lands
   # flat on its other short face (edge 3) with vertex 3 where vertex 1 was (psi = -3 pi / 2).
+  # assumption (planner option, as the rolling throw's): a restoration may evaluate 200 times;
+  # with 60, 9 of 10 perturbed runs found a plan, with 200, 10 of 10 (mu 0.664).  11 knots
+  # found a plan from 75 of 80 starts, at mu 0.703, but in replay that block leaves the arm
+  # at t = 1.03 s (vertex 3's normal force crosses zero as it pivots on it), which the
+  # re-check passed (README "Known gaps").
   demo_rolling_throw:
     description: "demo: rolling throw of the block, half a turn, landing in place (grf)"
     object: block
@@ -251,6 +266,7 @@ tasks:
     roll: {to_edge: 2}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 3, s: 0.926, psi: -4.71238898038469}
+    planner: {restore_max_nfev: 200}
     limits:
       durations:
         g1: [0.1, 1.5]

@@ -200,9 +200,11 @@ def nlp_violation(problem: ManipulationProblem, z) -> float:
 
 
 def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = True,
-                rounds: int = 2, feasible_tol: float = FEASIBLE_TOL):
+                rounds: int | None = None, feasible_tol: float = FEASIBLE_TOL):
     """One start: feasibility restoration, then SLSQP; if SLSQP stops at an infeasible
-    point, restore from there and run it again (``rounds`` times at most).
+    point, restore from there and run it again (``rounds`` times at most; None: planner
+    option ``restore_rounds``).  Each restoration evaluates the residuals at most planner
+    option ``restore_max_nfev`` times.
 
     SLSQP's iterates are watched: the best one that satisfies every NLP constraint (within
     ``feasible_tol``) is kept, as CFSQP keeps feasible iterates, so a run that wanders off
@@ -260,9 +262,10 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
 
     z = z0
     iterations = 0
-    for _ in range(rounds):
+    for _ in range(opts["restore_rounds"] if rounds is None else rounds):
         if restore:
-            z, _ = restore_feasibility(problem, z, tol=opts["restore_tol"])
+            z, _ = restore_feasibility(problem, z, max_nfev=opts["restore_max_nfev"],
+                                       tol=opts["restore_tol"])
         run.clear()
         watch(z)
         stalled = None

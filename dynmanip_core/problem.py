@@ -97,6 +97,9 @@ PLANNER_DEFAULTS = {
     #                      same seeded stream), until one is (0: none)
     "stall_ftol": 1e-6,
     "stall_violation": 0.01,
+    "restore_rounds": 2,  # rounds of a start: restoration then SLSQP, again from where an
+    #                       SLSQP run ends infeasible (docs/design-notes.md, "Robust SQP")
+    "restore_max_nfev": 60,  # residual evaluations of one restoration's least squares at most
     "restore_tol": None,  # stop the feasibility restoration once every NLP row is within
     #                       this (None: the least squares runs to its own convergence;
     #                       1e-6, SLSQP's feasible tolerance, saves evaluations but changes

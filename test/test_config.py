@@ -137,7 +137,8 @@ def test_carry_task(library):
     assert 0.0 <= task.contact.s and task.contact.s + edge <= library.arm.surface("top").length
 
 
-INTEGER_KEYS = {"knots", "samples", "edge", "vertex", "to_edge"}
+INTEGER_KEYS = {"knots", "samples", "edge", "vertex", "to_edge", "restore_rounds",
+                "restore_max_nfev"}
 
 
 def _numbers(node, path=""):
@@ -431,6 +432,10 @@ BAD = [
      "tasks.carry.planner.stall_iterations", r"must be at least 1, got 0"),
     ("planner-retry-negative", "tasks", put(CARRY + ".planner", {"retry_batches": -1}),
      "tasks.carry.planner.retry_batches", r"must be at least 0, got -1"),
+    ("planner-rounds-zero", "tasks", put(CARRY + ".planner", {"restore_rounds": 0}),
+     "tasks.carry.planner.restore_rounds", r"must be at least 1, got 0"),
+    ("planner-nfev-float", "tasks", put(CARRY + ".planner", {"restore_max_nfev": 60.5}),
+     "tasks.carry.planner.restore_max_nfev", r"integer"),
     ("unknown-task-key", "tasks", put(CARRY + ".speed", 1.0),
      "tasks.carry.speed", r"unknown key 'speed' \(allowed: .*description.*samples\)"),
     ("missing-initial", "tasks", drop(CARRY + ".initial"),

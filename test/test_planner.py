@@ -277,12 +277,14 @@ ROLL_ROWS = {"roll_exact_onset": True, "roll_min_rate": 1.5, "roll_rate_ramp": 0
 
 
 def test_demo_roll_has_the_roll_rows():
-    # the demo's roll asks for them in its config (`planner:`), the paper's rolling throw for
-    # the exact onset alone; the other paper tasks for neither
-    assert dict(LIB.tasks["demo_roll"].planner) == ROLL_ROWS
+    # the demo's roll asks for them in its config (`planner:`, beside its 4 rounds per
+    # start), the paper's rolling throw for the exact onset alone (beside its restorations'
+    # 200 evaluations); the other paper tasks for neither
+    assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 4}
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
-    assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True}
+    assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True,
+                                                        "restore_max_nfev": 200}
     names = {b.name for b in build("rolling_throw").blocks}
     assert "roll_onset" in names and "roll_min_rate" not in names
     for t in ("snatch", "throw", "roll"):
@@ -949,3 +951,32 @@ def test_cli_summary_names_a_sequences_worst_checked_step():
     single = SimpleNamespace(parts=[], check={"worst": [entry("initial_state.theta", 0.0)]})
     assert worst_checked(single) == entry("initial_state.theta", 0.0)
     assert worst_checked(SimpleNamespace(parts=[], check={"worst": []})) == {}
+
+
+def test_restore_rounds_and_max_nfev_come_from_the_planner_options(monkeypatch):
+    # a start that never becomes feasible (the rolling throw's relaxed stage from start 1)
+    # runs restore_rounds rounds, each restoration capped at restore_max_nfev evaluations;
+    # solve_start's own rounds argument overrides the option
+    import dynmanip_core.planner as planner_module
+    calls = []
+    original = planner_module.restore_feasibility
+
+    def recorded(problem, z0, max_nfev=60, tol=None):
+        z, nfev = original(problem, z0, max_nfev=max_nfev, tol=tol)
+        calls.append((max_nfev, nfev))
+        return z, nfev
+    monkeypatch.setattr(planner_module, "restore_feasibility", recorded)
+    task = LIB.tasks["rolling_throw"]
+    for rounds, nfev in ((3, 7), (1, 25)):
+        problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
+                                      {"catch_impact": False, "restore_rounds": rounds,
+                                       "restore_max_nfev": nfev}).add_defaults()
+        calls.clear()
+        run = solve_start(problem, initial_guesses(problem)[1][1])
+        assert run["nlp_violation"] > 1e-6
+        assert len(calls) == rounds
+        assert all(cap == nfev and used <= nfev for cap, used in calls)
+        assert any(used == nfev for _, used in calls)  # the cap is what stopped it
+    calls.clear()
+    solve_start(problem, initial_guesses(problem)[1][1], rounds=2)
+    assert len(calls) == 2
