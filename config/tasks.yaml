@@ -132,7 +132,9 @@ tasks:
   # assumption (planner option, bench/RESULTS.md "Planner robustness"): a restoration may
   # evaluate 200 times, not 60.  With 60 it often stopped short of the feasible set, and with
   # the starts' last bits perturbed (1e-9) 8 of 10 runs found a plan, 4 of them within 2 % of
-  # mu 1.0 (1.0010 to 1.043); with 200, 10 of 10, 8 within 2 % (1.013 to 1.031).
+  # mu 1.0 (1.0010 to 1.043); with 200, 10 of 10, 8 within 2 % (1.013 to 1.031).  A
+  # restoration that has stalled (its cost down by less than 1 % in 20 steps) ends early:
+  # the same plan, about 0.5 s sooner.
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube
@@ -146,7 +148,7 @@ tasks:
       dtheta: 0.0
       contact: {surface: top, s: 0.80, edge: 0}
     roll: {to_edge: 1}
-    planner: {roll_exact_onset: true, restore_max_nfev: 200}
+    planner: {roll_exact_onset: true, restore_max_nfev: 200, restore_stall_iterations: 20}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -3.141592653589793}
     limits:
@@ -246,8 +248,9 @@ tasks:
   # demo_rolling_throw: standing on its short face (edge 1 from s = 0.926 m) the block rolls
   # on its front corner (vertex 2), is released, turns half a revolution clockwise and lands
   # flat on its other short face (edge 3) with vertex 3 where vertex 1 was (psi = -3 pi / 2).
-  # assumption (planner option, as the rolling throw's): a restoration may evaluate 200 times;
-  # with 60, 9 of 10 perturbed runs found a plan, with 200, 10 of 10 (mu 0.664).  11 knots
+  # assumption (planner options, as the rolling throw's): a restoration may evaluate 200
+  # times, and ends once it stalls; with 60, 9 of 10 perturbed runs found a plan, with 200,
+  # 10 of 10 (mu 0.664).  11 knots
   # found a plan from 75 of 80 starts, at mu 0.703, but in replay that block leaves the arm
   # at t = 1.03 s (vertex 3's normal force crosses zero as it pivots on it), which the
   # re-check passed (README "Known gaps").
@@ -266,7 +269,7 @@ tasks:
     roll: {to_edge: 2}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 3, s: 0.926, psi: -4.71238898038469}
-    planner: {restore_max_nfev: 200}
+    planner: {restore_max_nfev: 200, restore_stall_iterations: 20}
     limits:
       durations:
         g1: [0.1, 1.5]

@@ -600,7 +600,9 @@ def _planner_options(src, key, value) -> tuple:
         if isinstance(default, bool):
             v = _boolean(src, k, raw[name])
         elif isinstance(default, int):
-            v = _integer(src, k, raw[name], minimum=0 if name == "retry_batches" else 1)
+            v = _integer(src, k, raw[name],
+                         minimum=0 if name in ("retry_batches", "restore_stall_iterations")
+                         else 1)
         else:
             v = _number(src, k, raw[name], nonnegative=True)
         out.append((name, v))

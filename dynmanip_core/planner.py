@@ -150,7 +150,8 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
 
 # ------------------------------------------------------------------------------- solving
 def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60,
-                        tol: float | None = None):
+                        tol: float | None = None, stall: int = 0,
+                        stall_fraction: float = 0.01):
     """Phase 1: least-squares on the constraint violations (equality residuals and the
     negative parts of the inequalities), within the bounds.  SQP from a far-off guess can
     stall on inconsistent linearisations; from the restored point it starts near the
@@ -162,7 +163,11 @@ def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60,
     :func:`nlp_violation` measures it), and a start already within it is returned as it
     is: SLSQP takes over from there, rather than after a tail of steps that drive the
     residuals from 1e-6 to 1e-12 (bench/RESULTS.md, "Restoration stopped at the feasible
-    set", for what that saves and what it changes).  Returns (z, function evaluations)."""
+    set", for what that saves and what it changes).  With ``stall`` > 0 (planner option
+    ``restore_stall_iterations``) it also stops once its cost (half the sum of the squared
+    residuals) has fallen by less than the fraction ``stall_fraction`` (planner option
+    ``stall_violation``) over the last ``stall`` accepted steps: a plateau, from which more
+    evaluations gain nothing.  Returns (z, function evaluations)."""
     lo, hi = np.array(problem.bounds(), dtype=float).T
     z0 = np.clip(z0, lo, hi)
     if tol is not None and nlp_violation(problem, z0) <= tol:
@@ -182,13 +187,19 @@ def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60,
         g, Jg = problem.constraint_values(z, "ineq")
         return np.vstack([w_eq[:, None] * Je, Jg * (g < 0)[:, None]])
 
-    def feasible(intermediate_result):  # after each accepted step (its values are cached)
-        if nlp_violation(problem, intermediate_result.x) <= tol:
+    costs = []
+
+    def watch(intermediate_result):  # after each accepted step (its values are cached)
+        if tol is not None and nlp_violation(problem, intermediate_result.x) <= tol:
             raise StopIteration
+        if stall:
+            costs.append(intermediate_result.cost)
+            if len(costs) > stall and costs[-1] > (1.0 - stall_fraction) * costs[-1 - stall]:
+                raise StopIteration  # stalled: its cost fell too little in ``stall`` steps
 
     res = least_squares(residual, z0, jac=jacobian, bounds=(lo, hi), method="trf",
                         max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-12,
-                        callback=None if tol is None else feasible)
+                        callback=None if (tol is None and not stall) else watch)
     return res.x, int(res.nfev)
 
 
@@ -265,7 +276,9 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     for _ in range(opts["restore_rounds"] if rounds is None else rounds):
         if restore:
             z, _ = restore_feasibility(problem, z, max_nfev=opts["restore_max_nfev"],
-                                       tol=opts["restore_tol"])
+                                       tol=opts["restore_tol"],
+                                       stall=opts["restore_stall_iterations"],
+                                       stall_fraction=opts["stall_violation"])
         run.clear()
         watch(z)
         stalled = None

@@ -100,6 +100,9 @@ PLANNER_DEFAULTS = {
     "restore_rounds": 2,  # rounds of a start: restoration then SLSQP, again from where an
     #                       SLSQP run ends infeasible (docs/design-notes.md, "Robust SQP")
     "restore_max_nfev": 60,  # residual evaluations of one restoration's least squares at most
+    "restore_stall_iterations": 0,  # a restoration also ends when its cost has fallen by less
+    #                                 than stall_violation (relative) in this many steps
+    #                                 (0: off)
     "restore_tol": None,  # stop the feasibility restoration once every NLP row is within
     #                       this (None: the least squares runs to its own convergence;
     #                       1e-6, SLSQP's feasible tolerance, saves evaluations but changes

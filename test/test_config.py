@@ -138,6 +138,7 @@ def test_carry_task(library):
 
 
 INTEGER_KEYS = {"knots", "samples", "edge", "vertex", "to_edge", "restore_rounds",
+                "restore_stall_iterations",
                 "restore_max_nfev"}
 
 
@@ -432,6 +433,9 @@ BAD = [
      "tasks.carry.planner.stall_iterations", r"must be at least 1, got 0"),
     ("planner-retry-negative", "tasks", put(CARRY + ".planner", {"retry_batches": -1}),
      "tasks.carry.planner.retry_batches", r"must be at least 0, got -1"),
+    ("planner-restore-stall-negative", "tasks",
+     put(CARRY + ".planner", {"restore_stall_iterations": -1}),
+     "tasks.carry.planner.restore_stall_iterations", r"must be at least 0, got -1"),
     ("planner-rounds-zero", "tasks", put(CARRY + ".planner", {"restore_rounds": 0}),
      "tasks.carry.planner.restore_rounds", r"must be at least 1, got 0"),
     ("planner-nfev-float", "tasks", put(CARRY + ".planner", {"restore_max_nfev": 60.5}),

@@ -284,7 +284,8 @@ def test_demo_roll_has_the_roll_rows():
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
     assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True,
-                                                        "restore_max_nfev": 200}
+                                                        "restore_max_nfev": 200,
+                                                        "restore_stall_iterations": 20}
     names = {b.name for b in build("rolling_throw").blocks}
     assert "roll_onset" in names and "roll_min_rate" not in names
     for t in ("snatch", "throw", "roll"):
@@ -961,8 +962,8 @@ def test_restore_rounds_and_max_nfev_come_from_the_planner_options(monkeypatch):
     calls = []
     original = planner_module.restore_feasibility
 
-    def recorded(problem, z0, max_nfev=60, tol=None):
-        z, nfev = original(problem, z0, max_nfev=max_nfev, tol=tol)
+    def recorded(problem, z0, max_nfev=60, tol=None, **stall):
+        z, nfev = original(problem, z0, max_nfev=max_nfev, tol=tol, **stall)
         calls.append((max_nfev, nfev))
         return z, nfev
     monkeypatch.setattr(planner_module, "restore_feasibility", recorded)
@@ -980,3 +981,19 @@ def test_restore_rounds_and_max_nfev_come_from_the_planner_options(monkeypatch):
     calls.clear()
     solve_start(problem, initial_guesses(problem)[1][1], rounds=2)
     assert len(calls) == 2
+
+
+def test_a_stalled_restoration_ends_early():
+    # the rolling throw's relaxed stage from start 0: its least squares reaches a plateau
+    # (cost about 1.4e-2) within some 40 steps and would spend the rest of 200 evaluations
+    # there; with restore_stall_iterations 20 it ends on the plateau, no worse
+    task = LIB.tasks["rolling_throw"]
+    problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
+                                  {"catch_impact": False}).add_defaults()
+    z0 = initial_guesses(problem)[0][1]
+    z_full, n_full = restore_feasibility(problem, z0, max_nfev=200)
+    z_stop, n_stop = restore_feasibility(problem, z0, max_nfev=200, stall=20,
+                                         stall_fraction=0.01)
+    assert n_full == 200 and n_stop < 120
+    v_full, v_stop = nlp_violation(problem, z_full), nlp_violation(problem, z_stop)
+    assert 1e-3 < v_full and v_stop <= 1.01 * v_full
