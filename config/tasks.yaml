@@ -251,9 +251,9 @@ tasks:
   # assumption (planner options, as the rolling throw's): a restoration may evaluate 200
   # times, and ends once it stalls; with 60, 9 of 10 perturbed runs found a plan, with 200,
   # 10 of 10 (mu 0.664).  11 knots
-  # found a plan from 75 of 80 starts, at mu 0.703, but in replay that block leaves the arm
-  # at t = 1.03 s (vertex 3's normal force crosses zero as it pivots on it), which the
-  # re-check passed (README "Known gaps").
+  # found a plan from 75 of 80 starts, at mu 0.703, whose vertex 3 grazed the arm 0.2 mm
+  # deep after the release, which threw the block off in replay; the re-check now rejects
+  # it (README "Known gaps"), and 11 knots plan at mu 0.732.
   demo_rolling_throw:
     description: "demo: rolling throw of the block, half a turn, landing in place (grf)"
     object: block

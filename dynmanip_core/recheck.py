@@ -27,7 +27,9 @@ TOLERANCES = {
     "position": 2e-3,  # m: goal position
     "velocity": 1e-2,  # m/s, rad/s: goal velocities and end at rest
     "time": 2e-3,  # s: catch timing
-    "clearance": 2e-3,  # m
+    "clearance": 1e-6,  # m: no vertex into an arm surface or an obstacle (any penetration is
+    #                    a contact: in the simulator an unplanned impact; at 0.2 mm one threw
+    #                    the demo's rolling throw, planned with 11 knots, off the arm)
     "tip_on": 2e-3,  # m g |c - w|: a roll's landing leaves the object short of tipping on
     "onset": 2e-3,  # s: a roll with an exact onset begins (the lifting end's normal force
     #                 reaches zero, the object still flush) this soon after the planned onset
@@ -169,9 +171,14 @@ def recheck(problem, z, density: int = 4) -> dict:
     start = 0.0
     surf = problem.surface
     release = None
+    knot_times = [j * T / spline.n_segments for j in range(1, spline.n_segments)]
     for key in problem.contact_phases:
         d = dur[key]
         t = start + np.linspace(0.0, d, m_dense)
+        # and the knot times inside the phase: the arm's acceleration has a kink there (its
+        # jerk jumps), so the forces and the torque, linear in it, have their corners there,
+        # and a narrow dip of one between the dense samples would go unseen
+        t = np.union1d(t, [tk for tk in knot_times if start < tk < start + d])
         th, dth, ddth = arm_state(t)
         add(f"joint_limits[{key}].position", max(np.max(lo_t - th), np.max(th - hi_t)), "angle")
         add(f"joint_limits[{key}].speed", np.max(np.abs(dth) - vmax) / vmax, "speed")
@@ -233,10 +240,11 @@ def recheck(problem, z, density: int = 4) -> dict:
             # the first after it lands), where an end force goes to zero by design
             tip = margins[:, :2] / (obj.mass * GRAVITY)
             hand = np.zeros(len(t), dtype=bool)
+            step = d / (task.samples - 1)  # the solver's sample interval
             if key == "g1" and "roll" in problem.contact_phases:
-                hand[-density - 1:] = True
+                hand = t >= start + d - step * (1.0 + 1e-9)
             if key == "g2":
-                hand[:density + 1] = True
+                hand = t <= start + step * (1.0 + 1e-9)
             add(f"grasp[{key}].tip", -np.min(tip[~hand]), "tip")
             if np.any(hand):
                 add(f"grasp[{key}].tip_at_handover", -np.min(tip[hand]), "tip")

@@ -997,3 +997,43 @@ def test_a_stalled_restoration_ends_early():
     assert n_full == 200 and n_stop < 120
     v_full, v_stop = nlp_violation(problem, z_full), nlp_violation(problem, z_stop)
     assert 1e-3 < v_full and v_stop <= 1.01 * v_full
+
+
+# The roll task's plan before the re-check sampled at the knot times (its start 4 at
+# f176ee5): between the dense samples, at the knot time t = 0.50 s, the frame's far end
+# carries -0.0043 m g, a tip the 4x grid stepped over (a 16x grid found -0.0035 beside it).
+OLD_ROLL_Z = [-0.405055365196061, 0.2025276825980305, -0.405055365196061, 0.0783625146322084,
+              -1.1141809966209126, 0.7563809258673544, 0.3936963344239451,
+              0.3936963344239451, 0.3936963344239451, 0.6189171344683143,
+              0.5634291297996943, 0.31788632342990625]
+# demo_rolling_throw planned with 11 knots while a clearance of -2 mm passed: 8.7 ms after
+# the release its vertex 3 grazes the arm (0.2 mm in), and in replay the block is thrown off.
+GRAZING_Z = [-0.03695240128343705, 0.018476200641718534, -0.03695240128343705,
+             -0.4318026748821864, -0.6697044815564271, -0.697160858845204,
+             -0.07756786596565149, 0.3444654544915742, 0.4233083735804452,
+             0.38070531604543467, 0.8169587399326894, 0.5348229123637515,
+             0.487264880854144, 0.20986028474597923, 0.7034345175849153]
+
+
+def test_recheck_samples_the_knot_times_where_the_forces_have_corners():
+    # the arm's acceleration has a kink at every knot time, so the contact forces do: the
+    # re-check samples there as well, and finds at density 4 the tip that only a 16x grid
+    # found before; denser grids agree with it
+    problem = build("roll")
+    found = []
+    for density in (4, 16, 64):
+        chk = recheck(problem, np.array(OLD_ROLL_Z), density=density)
+        tip = {c["constraint"]: c["violation"] for c in chk["violations"]}
+        assert not chk["feasible"]
+        found.append(tip["grasp[g1].tip"])
+    assert found[0] == pytest.approx(4.3e-3, rel=0.05)
+    assert max(found) == pytest.approx(min(found), rel=1e-6)  # the kink is the worst point
+
+
+def test_recheck_rejects_a_vertex_grazing_the_arm_in_flight():
+    task = apply_overrides(LIB.tasks["demo_rolling_throw"], {"knots": 11})
+    problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task).add_defaults()
+    chk = recheck(problem, np.array(GRAZING_Z))
+    bad = {c["constraint"]: c["violation"] for c in chk["violations"]}
+    assert not chk["feasible"] and list(bad) == ["catch.clearance"]
+    assert bad["catch.clearance"] == pytest.approx(2.0e-4, rel=0.05)
