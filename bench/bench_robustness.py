@@ -1,7 +1,8 @@
 """Planner robustness benchmark: do the plans survive a change in the last bits of their starts?
 
     python bench/bench_robustness.py [--tasks NAME ...] [--perturbations N] [--eps E]
-                                     [--processes P] [--json FILE] [--write FILE]
+                                     [--processes P] [--config DIR] [--json FILE]
+                                     [--write FILE]
 
 Planning is deterministic, so one machine always finds the same plan.  Another machine (a
 different CPU, BLAS kernel or libm) rounds differently in the last bit, and SQP can amplify
@@ -14,7 +15,8 @@ also counts the plans whose mu is within 2 % of the geometric bound 1.0 (issue 3
 
 The starts are perturbed by wrapping ``dynmanip_core.planner.initial_guesses`` (clipped to the
 bounds again afterwards).  Runs go to ``--processes`` worker processes (default 2), each
-planning with one start worker.  Prints progress lines to stderr and the Markdown report to
+planning with one start worker; ``--config`` plans from another config folder (to compare
+settings).  Prints progress lines to stderr and the Markdown report to
 stdout; ``--write FILE`` replaces the robustness section of FILE (between
 ``<!-- robustness:begin -->`` and ``<!-- robustness:end -->``, appended if absent).
 """
@@ -39,7 +41,7 @@ TASKS = ("snatch", "throw", "roll", "rolling_throw", "demo_throw", "demo_roll",
 
 def _run(job):
     """Plan one task with its starts perturbed by seed k (0: as configured)."""
-    name, k, eps = job
+    name, k, eps, config = job
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
     import numpy as np
@@ -60,7 +62,7 @@ def _run(job):
                 for kind, z in starts]
     planner.initial_guesses = perturbed
     t0 = time.perf_counter()
-    p = planner.plan(load_library(), name, cache=False)
+    p = planner.plan(load_library(config), name, cache=False)
     s = p.solver
     return {"task": name, "perturbation": k, "success": bool(p.success),
             "mu": float(p.mu) if p.success else None, "time": time.perf_counter() - t0,
@@ -101,12 +103,14 @@ def main(argv=None) -> int:
     ap.add_argument("--perturbations", type=int, default=5)
     ap.add_argument("--eps", type=float, default=1e-9)
     ap.add_argument("--processes", type=int, default=2)
+    ap.add_argument("--config", metavar="DIR", default=None,
+                    help="config folder (default: the package's)")
     ap.add_argument("--json", metavar="FILE", default=None)
     ap.add_argument("--write", metavar="FILE", default=None)
     args = ap.parse_args(argv)
     if args.perturbations < 0 or not args.eps > 0 or args.processes < 1:
         ap.error("--perturbations must be >= 0, --eps > 0 and --processes >= 1")
-    jobs = [(name, k, args.eps) for name in args.tasks
+    jobs = [(name, k, args.eps, args.config) for name in args.tasks
             for k in range(args.perturbations + 1)]
     runs = []
     t0 = time.perf_counter()

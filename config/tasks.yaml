@@ -248,9 +248,10 @@ tasks:
   # demo_rolling_throw: standing on its short face (edge 1 from s = 0.926 m) the block rolls
   # on its front corner (vertex 2), is released, turns half a revolution clockwise and lands
   # flat on its other short face (edge 3) with vertex 3 where vertex 1 was (psi = -3 pi / 2).
-  # assumption (planner options, as the rolling throw's): a restoration may evaluate 200
-  # times, and ends once it stalls; with 60, 9 of 10 perturbed runs found a plan, with 200,
-  # 10 of 10 (mu 0.664).  11 knots
+  # assumption (planner options, as the rolling throw's, bench/RESULTS.md "Planner
+  # robustness"): a restoration may evaluate 200 times, not 60, and ends once it stalls:
+  # 10 of 10 runs with the starts' last bits perturbed found a plan, 7 of 10 with 60 (and
+  # with 4 or 3 rounds per start).  11 knots
   # found a plan from 75 of 80 starts, at mu 0.703, whose vertex 3 grazed the arm 0.2 mm
   # deep after the release, which threw the block off in replay; the re-check now rejects
   # it (README "Known gaps"), and 11 knots plan at mu 0.732.
