@@ -81,6 +81,25 @@ def test_a_carry_executes_with_feedforward_and_reaches_its_goal(suite, library):
     assert result["setpoints"]["sent"] == len(np.arange(0.0, plan.arm.duration, 0.002)) + 1
 
 
+def test_a_run_starts_on_the_servo_grid_of_absolute_time(suite, library):
+    # the executor starts every run a whole number of setpoint periods (2 ms) after the
+    # clock's zero, and the driver's servo steps (1 ms) lie on that grid too, so a plan meets
+    # the servo steps in the same phase on every run (the demo's rolling throw, whose roll
+    # onset moved by 0.5 ms with that phase, failed in 4 of 15 runs before)
+    _, client = suite
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (0.3, 0.1))))
+    ok, msg = client.call("/executor/execute")
+    assert ok, msg
+    assert msg["start_stamp"] % 2_000_000 == 0
+    result = client.wait_result(msg["run"], 20.0)
+    assert result is not None and result["success"], result
+    stamps = np.array([st[0] for st in client.states_since(msg["start_stamp"])], dtype=np.int64)
+    assert len(stamps) > 100
+    off = stamps % 1_000_000
+    assert np.all(np.minimum(off, 1_000_000 - off) <= 1_000)  # within 1 us of the grid
+
+
 def test_a_plan_that_does_not_start_at_the_arm_is_refused(suite, library):
     _, client = suite
     reset(client)
