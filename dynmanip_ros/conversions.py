@@ -47,6 +47,17 @@ def to_stamp(t: float, epoch_ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+def on_grid(t: float, epoch_ns: int, period: float, up: bool = False) -> float:
+    """Local time t (s since the node's epoch) moved onto the grid of absolute time whose
+    instants are whole multiples of ``period`` (s) since the clock's zero: back to the one at
+    or before t, or with ``up`` on to the one at or after it.  Nodes with different epochs
+    meet on the same grid (the executor starts runs on it, the driver steps its servo on it)."""
+    step_ns = round(period * 1e9)
+    t_ns = int(epoch_ns) + (math.ceil(t * 1e9) if up else round(t * 1e9))
+    t_ns += (-t_ns) % step_ns if up else -(t_ns % step_ns)
+    return (t_ns - int(epoch_ns)) * 1e-9
+
+
 def stamp_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 

@@ -132,13 +132,6 @@ class ExecutorNode(Node):
     def _now(self) -> float:
         return (self.get_clock().now().nanoseconds - self.epoch_ns) * 1e-9
 
-    def _on_grid(self, t: float) -> float:
-        """The first instant at or after t (s since epoch) that is a whole number of setpoint
-        periods (1 / rate) since the clock's zero."""
-        step_ns = round(1e9 / self.p["rate"])
-        t_ns = self.epoch_ns + math.ceil(t * 1e9)
-        return (t_ns + (-t_ns) % step_ns - self.epoch_ns) * 1e-9
-
     # ------------------------------------------------------------------ inputs
     def trajectory_callback(self, msg):
         try:
@@ -241,7 +234,8 @@ class ExecutorNode(Node):
         else:
             # on the setpoint grid of absolute time (the driver's servo steps lie on it too),
             # so that a plan meets the servo steps in the same phase on every run
-            t_start = self._on_grid(now + max(self.p["start_delay"], self.p["lookahead"]))
+            t_start = cv.on_grid(now + max(self.p["start_delay"], self.p["lookahead"]),
+                                 self.epoch_ns, 1.0 / self.p["rate"], up=True)
             self.schedule = CommandSchedule(t_start, traj, "plan")
             self.next_t = t_start
         t_end = t_start + traj.duration

@@ -103,7 +103,9 @@ class NskDriverNode(Node):
         self.sim_error = ""
         self.stream_start = math.inf
         self.task_name = ""
-        self.t = self._on_grid(self._now())  # simulation time, s since epoch
+        # simulation time, s since epoch, on the servo grid of absolute time (the executor
+        # starts every run on it, so a plan meets the servo steps in the same phase each run)
+        self.t = cv.on_grid(self._now(), self.epoch_ns, self.dt)
         self.buffer = SetpointBuffer(Setpoint(self.t, 0.0, 0.0, 0.0, 0.0))
         self.mode = "hold"  # hold | stream | fault_brake | fault_hold
         self.brake = None
@@ -168,14 +170,6 @@ class NskDriverNode(Node):
     def _now(self) -> float:
         return (self.get_clock().now().nanoseconds - self.epoch_ns) * 1e-9
 
-    def _on_grid(self, t: float) -> float:
-        """t (s since epoch) moved back onto the servo grid of absolute time: whole multiples
-        of the servo step since the clock's zero.  The executor starts every run on that grid
-        as well, so a plan's timeline meets the servo steps in the same phase on every run."""
-        step_ns = round(self.dt * 1e9)
-        t_ns = self.epoch_ns + round(t * 1e9)
-        return (t_ns - t_ns % step_ns - self.epoch_ns) * 1e-9
-
     def _stamp(self, t):
         return cv.to_stamp(t, self.epoch_ns)
 
@@ -227,7 +221,7 @@ class NskDriverNode(Node):
             skipped = now - self.t - self.dt
             self.counts["skipped_time"] += skipped
             self.get_logger().warning(f"servo loop stalled {skipped:.3f} s; skipping ahead")
-            self.t = self._on_grid(now - self.dt)
+            self.t = cv.on_grid(now - self.dt, self.epoch_ns, self.dt)
             self.next_state = max(self.next_state, self.t)
             self.next_odom = max(self.next_odom, self.t)
         # At most CHUNK of simulated time per call: after a stall the catch-up continues on

@@ -142,3 +142,15 @@ def test_planned_trajectory_keeps_both_sides_of_a_step():
     k = int(np.searchsorted(back.t, 0.300001))
     assert back.ddtheta[k] == 1.0 and back.ddtheta[k + 1] == -4.0
     assert np.all(np.diff(back.t) > 0)
+
+
+def test_on_grid_moves_local_time_onto_the_absolute_grid():
+    # local times of two nodes with different epochs land on the same absolute instants
+    from dynmanip_ros.conversions import on_grid
+    for epoch_ns in (1_797_217_437_254_623_932, 1_797_217_400_000_000_000):
+        t = 12.3456789
+        down, up = on_grid(t, epoch_ns, 1e-3), on_grid(t, epoch_ns, 2e-3, up=True)
+        assert (epoch_ns + round(down * 1e9)) % 1_000_000 == 0 and 0 <= t - down < 1e-3
+        assert (epoch_ns + round(up * 1e9)) % 2_000_000 == 0 and 0 <= up - t < 2e-3
+        assert on_grid(down, epoch_ns, 1e-3) == down  # an instant on the grid stays
+        assert on_grid(up, epoch_ns, 2e-3, up=True) == up
