@@ -102,9 +102,9 @@ def _onset_delay(problem, g, arm_state, t_roll, window=0.01, step=1e-5) -> float
     return float(t[down[0]] - t_roll) if len(down) else window
 
 
-def _roll_on_knot_grid(geom, arm_state, start, d, T, n_segments, N, y0):
+def _roll_on_knot_grid(geom, arm_state, start, d, knot_times, N, y0):
     """The roll from ``start`` for ``d`` seconds by RK4 on N uniform steps, each step that
-    holds a knot time of the arm's spline (j T / n_segments) split there in two.
+    holds one of the arm's spline's ``knot_times`` split there in two.
 
     The arm's acceleration is piecewise linear in time, its jerk jumps at the knot times; an
     RK4 step across such a kink is only second-order accurate, and the pivoting object (an
@@ -115,8 +115,7 @@ def _roll_on_knot_grid(geom, arm_state, start, d, T, n_segments, N, y0):
     Returns the node times (n,) and the states (n, 2) there."""
     nodes = start + d * np.arange(N + 1) / N
     h = d / N
-    for j in range(1, n_segments):
-        tk = j * T / n_segments
+    for tk in knot_times:
         if start < tk < start + d and np.min(np.abs(nodes - tk)) > 1e-9 * h:
             nodes = np.insert(nodes, np.searchsorted(nodes, tk), tk)
     steps = np.diff(nodes)
@@ -187,8 +186,8 @@ def recheck(problem, z, density: int = 4) -> dict:
             geom = RollGeometry.make(obj, surf, r["vertex"], r["s"])
             # 4x the solver's RK4 steps, on a grid through the spline's knot times
             N = density * (task.samples - 1) * int(opts["roll_substeps"])
-            t_roll, y = _roll_on_knot_grid(geom, arm_state, start, d, T,
-                                           spline.n_segments, N, (r["psi0"], 0.0))
+            t_roll, y = _roll_on_knot_grid(geom, arm_state, start, d, knot_times, N,
+                                           (r["psi0"], 0.0))
             th, dth, ddth = arm_state(t_roll)
             psi, dpsi = y[:, 0], y[:, 1]
             dyn = roll_dynamics(geom, th, dth, ddth, psi, dpsi)

@@ -518,8 +518,9 @@ def _rolling_throw_arm():
     spline = UniformCubicBSpline(task.knots)
     r = problem.roll
     geom = RollGeometry.make(problem.obj, problem.surface, r["vertex"], r["s"])
+    M = spline.n_segments
     return geom, (lambda t: spline.evaluate(knots, T, t)), float(dur["g1"]), \
-        float(dur["roll"]), T, spline.n_segments, (r["psi0"], 0.0)
+        float(dur["roll"]), [j * T / M for j in range(1, M)], (r["psi0"], 0.0)
 
 
 def test_recheck_roll_grid_converges_at_fourth_order_to_an_adaptive_integration():
@@ -528,20 +529,19 @@ def test_recheck_roll_grid_converges_at_fourth_order_to_an_adaptive_integration(
     # the steps halve, where the uniform grid, whose steps straddle the knots' jerk jumps,
     # is off by orders of magnitude more
     from dynmanip_core.recheck import _roll_on_knot_grid
-    geom, arm_state, start, d, T, M, y0 = _rolling_throw_arm()
-    assert any(start < j * T / M < start + d for j in range(1, M))  # knots inside the roll
+    geom, arm_state, start, d, knot_times, y0 = _rolling_throw_arm()
+    assert any(start < tk < start + d for tk in knot_times)  # knots inside the roll
 
     def rhs(t, y):
         th, dth, ddth = arm_state(np.array([t]))[:, 0]
         return [y[1], float(roll_dynamics(geom, th, dth, ddth, y[0], y[1])["ddpsi"])]
-    cuts = sorted({start, start + d} | {j * T / M for j in range(1, M)
-                                        if start < j * T / M < start + d})
+    cuts = sorted({start, start + d} | {tk for tk in knot_times if start < tk < start + d})
     y = np.array(y0, dtype=float)
     for a, b in zip(cuts[:-1], cuts[1:]):  # the adaptive integrator, also across each kink
         y = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
     errors = []
     for N in (116, 232, 464):
-        t, ys = _roll_on_knot_grid(geom, arm_state, start, d, T, M, N, y0)
+        t, ys = _roll_on_knot_grid(geom, arm_state, start, d, knot_times, N, y0)
         assert t[0] == start and t[-1] == pytest.approx(start + d, abs=1e-15)
         assert np.all(np.diff(t) > 0)
         errors.append(np.max(np.abs(ys[-1] - y)))
@@ -556,11 +556,11 @@ def test_recheck_roll_grid_keeps_the_uniform_nodes():
     # every uniform node (which hold the solver's roll samples) is a node of the split grid,
     # and the knot times inside the roll are added
     from dynmanip_core.recheck import _roll_on_knot_grid
-    geom, arm_state, start, d, T, M, y0 = _rolling_throw_arm()
+    geom, arm_state, start, d, knot_times, y0 = _rolling_throw_arm()
     N = 58
-    t, _ = _roll_on_knot_grid(geom, arm_state, start, d, T, M, N, y0)
+    t, _ = _roll_on_knot_grid(geom, arm_state, start, d, knot_times, N, y0)
     uniform = start + d * np.arange(N + 1) / N
-    inside = [j * T / M for j in range(1, M) if start < j * T / M < start + d]
+    inside = [tk for tk in knot_times if start < tk < start + d]
     assert len(t) == N + 1 + len(inside)
     assert np.min(np.abs(t[:, None] - uniform[None]), axis=0).max() < 1e-12
     assert np.min(np.abs(t[:, None] - np.array(inside)[None]), axis=0).max() < 1e-12
