@@ -79,21 +79,11 @@ def test_a_carry_executes_with_feedforward_and_reaches_its_goal(suite, library):
     assert result["object"]["position_error"] < 0.01
     assert abs(result["object"]["angle_error"]) < np.radians(3)
     assert result["setpoints"]["sent"] == len(np.arange(0.0, plan.arm.duration, 0.002)) + 1
-
-
-def test_a_run_starts_on_the_servo_grid_of_absolute_time(suite, library):
-    # the executor starts every run a whole number of setpoint periods (2 ms) after the
-    # clock's zero, and the driver's servo steps (1 ms) lie on that grid too, so a plan meets
-    # the servo steps in the same phase on every run (the demo's rolling throw, whose roll
-    # onset moved by 0.5 ms with that phase, failed in 4 of 15 runs before)
-    _, client = suite
-    reset(client)
-    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (0.3, 0.1))))
-    ok, msg = client.call("/executor/execute")
-    assert ok, msg
+    # the run starts on the servo grid of absolute time: a whole number of setpoint periods
+    # (2 ms) after the clock's zero, with the driver's servo steps (1 ms) on that grid too,
+    # so a plan meets the servo steps in the same phase on every run (the demo's rolling
+    # throw, whose roll onset moved by 0.5 ms with that phase, failed in 4 of 15 runs before)
     assert msg["start_stamp"] % 2_000_000 == 0
-    result = client.wait_result(msg["run"], 20.0)
-    assert result is not None and result["success"], result
     stamps = np.array([st[0] for st in client.states_since(msg["start_stamp"])], dtype=np.int64)
     assert len(stamps) > 100
     off = stamps % 1_000_000
