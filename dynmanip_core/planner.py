@@ -14,7 +14,7 @@ import time
 import warnings
 
 import numpy as np
-from scipy.optimize import least_squares, minimize
+from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
 from .bspline import UniformCubicBSpline
@@ -28,6 +28,7 @@ from .problem import ManipulationProblem, settle_angle
 from .recheck import recheck
 from .roll import RollGeometry, integrate_roll, roll_dynamics
 from .start_pool import check_workers, run_starts
+from .trf import least_squares_trf
 
 SAMPLE_DT = 1e-3  # s, plan file sampling
 # s: a step of the arm's acceleration (the brake after a release, its switch, its end) is
@@ -149,6 +150,29 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
 
 
 # ------------------------------------------------------------------------------- solving
+def restoration_least_squares(problem: ManipulationProblem):
+    """The restoration's least-squares problem: (residual, jacobian, lo, hi), the
+    residuals being the equality rows (the initial state's weighted 100) and the negative
+    parts of the inequality rows, within the design bounds lo < hi."""
+    lo, hi = np.array(problem.bounds(), dtype=float).T
+    hi = np.where(hi > lo, hi, lo + 1e-12)  # least squares needs lb < ub (a fixed duration)
+    # the start state is where the task is, not something to trade: weigh it heavily
+    w_eq = np.concatenate([np.full(b.size, 100.0 if b.name == "initial_state" else 1.0)
+                           for b in problem.blocks if b.kind == "eq"])
+
+    def residual(z):  # values only: least squares asks for the Jacobian where it needs it
+        e, _ = problem.constraint_values(z, "eq", jac=False)
+        g, _ = problem.constraint_values(z, "ineq", jac=False)
+        return np.concatenate([w_eq * e, np.minimum(g, 0.0)])
+
+    def jacobian(z):
+        _, Je = problem.constraint_values(z, "eq")
+        g, Jg = problem.constraint_values(z, "ineq")
+        return np.vstack([w_eq[:, None] * Je, Jg * (g < 0)[:, None]])
+
+    return residual, jacobian, lo, hi
+
+
 def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60,
                         tol: float | None = None, stall: int = 0,
                         stall_fraction: float = 0.01):
@@ -168,25 +192,10 @@ def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60,
     residuals) has fallen by less than the fraction ``stall_fraction`` (planner option
     ``stall_violation``) over the last ``stall`` accepted steps: a plateau, from which more
     evaluations gain nothing.  Returns (z, function evaluations)."""
-    lo, hi = np.array(problem.bounds(), dtype=float).T
+    residual, jacobian, lo, hi = restoration_least_squares(problem)
     z0 = np.clip(z0, lo, hi)
     if tol is not None and nlp_violation(problem, z0) <= tol:
         return z0, 0
-    hi = np.where(hi > lo, hi, lo + 1e-12)  # least_squares needs lb < ub (a fixed duration)
-    # the start state is where the task is, not something to trade: weigh it heavily
-    w_eq = np.concatenate([np.full(b.size, 100.0 if b.name == "initial_state" else 1.0)
-                           for b in problem.blocks if b.kind == "eq"])
-
-    def residual(z):  # values only: least_squares asks for the Jacobian where it needs it
-        e, _ = problem.constraint_values(z, "eq", jac=False)
-        g, _ = problem.constraint_values(z, "ineq", jac=False)
-        return np.concatenate([w_eq * e, np.minimum(g, 0.0)])
-
-    def jacobian(z):
-        _, Je = problem.constraint_values(z, "eq")
-        g, Jg = problem.constraint_values(z, "ineq")
-        return np.vstack([w_eq[:, None] * Je, Jg * (g < 0)[:, None]])
-
     costs = []
 
     def watch(intermediate_result):  # after each accepted step (its values are cached)
@@ -197,9 +206,9 @@ def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60,
             if len(costs) > stall and costs[-1] > (1.0 - stall_fraction) * costs[-1 - stall]:
                 raise StopIteration  # stalled: its cost fell too little in ``stall`` steps
 
-    res = least_squares(residual, z0, jac=jacobian, bounds=(lo, hi), method="trf",
-                        max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-12,
-                        callback=None if (tol is None and not stall) else watch)
+    res = least_squares_trf(residual, jacobian, z0, lo, hi, max_nfev=max_nfev, xtol=1e-12,
+                            ftol=1e-12, gtol=1e-12,
+                            callback=None if (tol is None and not stall) else watch)
     return res.x, int(res.nfev)
 
 
