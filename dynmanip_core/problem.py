@@ -828,15 +828,18 @@ class ManipulationProblem:
         points are d_i = (c_{i+1} - c_i) M / T, so |d_i| <= vmax bounds it (convex hull)."""
         vmax = self.opts["speed_fraction"] * self.arm.motor.max_speed
         M, K = self.spline.n_segments, self.K
+        D = (np.eye(K, k=1) - np.eye(K))[:-1]  # d(c_{i+1} - c_i) / dc
 
         def fun(it):
             c, T = it["knots"], it["T"]
             d = np.diff(c) * (M / T)
+            vals = np.concatenate([(vmax - d) / vmax, (vmax + d) / vmax])
+            if it["values_only"]:
+                return vals, None
             J = np.zeros((K - 1, self.n))
-            J[:, :K] = (np.eye(K, k=1) - np.eye(K))[:-1] * (M / T)
+            J[:, :K] = D * (M / T)
             J -= (d / T)[:, None] * it["dT_dz"][None, :]
-            return np.concatenate([(vmax - d) / vmax, (vmax + d) / vmax]), \
-                np.concatenate([-J / vmax, J / vmax])
+            return vals, np.concatenate([-J / vmax, J / vmax])
         return self._add(Block("speed_limits", "ineq", 2 * (K - 1),
                                "fraction of the speed limit"), fun)
 
