@@ -93,6 +93,10 @@ tasks:
   # assumption: the frame starts flat on the top face (edge 0 from s = 0.55 m) with the arm
   # at rest at 0 rad, rolls clockwise on its front vertex (vertex 1) onto edge 1, and the arm
   # must end within +-0.4 rad of level.
+  # assumption (planner option, bench/RESULTS.md "Stall windows per task"): an SLSQP run
+  # with a feasible iterate ends once its best objective has not improved in 10 iterations
+  # (30 by default).  The same plan, bit for bit, a third sooner; with the starts' last bits
+  # perturbed 10 of 10 runs plan, as with 30.
   roll:
     description: roll the square frame onto its next edge, minimum impact velocity (grg)
     object: frame
@@ -106,6 +110,7 @@ tasks:
       dtheta: 0.0
       contact: {surface: top, s: 0.55, edge: 0}
     roll: {to_edge: 1}
+    planner: {stall_iterations: 10}
     limits:
       theta_end: [-0.4, 0.4]
       durations:
@@ -134,7 +139,9 @@ tasks:
   # the starts' last bits perturbed (1e-9) 8 of 10 runs found a plan, 4 of them within 2 % of
   # mu 1.0 (1.0010 to 1.043); with 200, 10 of 10, 8 within 2 % (1.013 to 1.031).  A
   # restoration that has stalled (its cost down by less than 1 % in 20 steps) ends early:
-  # the same plan, about 0.5 s sooner.
+  # the same plan, about 0.5 s sooner.  An SLSQP run with a feasible iterate ends once its
+  # best objective has not improved in 20 iterations (30 by default): the same plan again,
+  # 10 % sooner, and as robust (bench/RESULTS.md "Stall windows per task").
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube
@@ -148,7 +155,8 @@ tasks:
       dtheta: 0.0
       contact: {surface: top, s: 0.80, edge: 0}
     roll: {to_edge: 1}
-    planner: {roll_exact_onset: true, restore_max_nfev: 200, restore_stall_iterations: 20}
+    planner: {roll_exact_onset: true, restore_max_nfev: 200, restore_stall_iterations: 20,
+              stall_iterations: 20}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -3.141592653589793}
     limits:
