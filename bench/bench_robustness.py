@@ -64,8 +64,13 @@ def _run(job):
     t0 = time.perf_counter()
     p = planner.plan(load_library(config), name, cache=False)
     s = p.solver
+    objective = None
+    if p.success and "runs" in s:  # the winning start's objective (a sequence has none)
+        objective = float(next(r["objective"] for r in s["runs"]
+                               if r["start"] == s["best_start"]))
     return {"task": name, "perturbation": k, "success": bool(p.success),
-            "mu": float(p.mu) if p.success else None, "time": time.perf_counter() - t0,
+            "mu": float(p.mu) if p.success else None, "objective": objective,
+            "time": time.perf_counter() - t0,
             "feasible_starts": int(s.get("feasible_starts", 0)),
             "starts": int(s.get("starts", 0))}
 
@@ -75,17 +80,20 @@ def report(runs, tasks, n_pert, eps) -> str:
     lines = [f"Measured {now}: each task planned as configured and {n_pert} times with its "
              f"starts scaled by (1 + {eps:g} N(0, 1)) per entry (seeded).", "",
              "| task | plans found | mu min / median / max | as configured | "
-             "feasible starts (median) | time median |",
-             "|---|---|---|---|---|---|"]
+             "objective min / median / max | feasible starts (median) | time median |",
+             "|---|---|---|---|---|---|---|"]
     for name in tasks:
         rs = sorted((r for r in runs if r["task"] == name), key=lambda r: r["perturbation"])
         mus = [r["mu"] for r in rs if r["success"]]
         base = rs[0]
         span = (f"{min(mus):.4f} / {statistics.median(mus):.4f} / {max(mus):.4f}"
                 if mus else "-")
+        objs = [r["objective"] for r in rs if r.get("objective") is not None]
+        o_span = (f"{min(objs):.4g} / {statistics.median(objs):.4g} / {max(objs):.4g}"
+                  if objs else "-")
         lines.append(
             f"| {name} | {len(mus)} of {len(rs)} | {span} | "
-            f"{'mu %.4f' % base['mu'] if base['success'] else 'no plan'} | "
+            f"{'mu %.4f' % base['mu'] if base['success'] else 'no plan'} | {o_span} | "
             f"{statistics.median(r['feasible_starts'] for r in rs):g} of "
             f"{statistics.median(r['starts'] for r in rs):g} | "
             f"{statistics.median(r['time'] for r in rs):.2f} s |")

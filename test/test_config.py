@@ -138,7 +138,7 @@ def test_carry_task(library):
 
 
 INTEGER_KEYS = {"knots", "samples", "edge", "vertex", "to_edge", "restore_rounds",
-                "restore_stall_iterations",
+                "restore_stall_iterations", "stall_iterations",
                 "restore_max_nfev"}
 
 

@@ -279,13 +279,14 @@ ROLL_ROWS = {"roll_exact_onset": True, "roll_min_rate": 1.5, "roll_rate_ramp": 0
 def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 4 rounds per
     # start), the paper's rolling throw for the exact onset alone (beside its restorations'
-    # 200 evaluations); the other paper tasks for neither
+    # 200 evaluations and its stall window); the other paper tasks for neither
     assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 4}
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
     assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True,
                                                         "restore_max_nfev": 200,
-                                                        "restore_stall_iterations": 20}
+                                                        "restore_stall_iterations": 20,
+                                                        "stall_iterations": 20}
     names = {b.name for b in build("rolling_throw").blocks}
     assert "roll_onset" in names and "roll_min_rate" not in names
     for t in ("snatch", "throw", "roll"):
@@ -757,10 +758,11 @@ def _solve(task, start, **options):
 
 def test_a_stalled_feasible_run_ends_with_its_best_point():
     # the roll's random start 6 reaches the feasible set at iteration 28 and then wanders:
-    # without the stall rule it runs both rounds to maxiter (300 iterations)
-    problem, run = _solve("roll", 6)
-    assert run["status"] == 10 and run["message"].startswith("Stalled: the best feasible")
+    # without the stall rule it runs both rounds to maxiter (300 iterations).  With the
+    # default window (the roll's config sets 10, which ends this start at iteration 10)
     n = PLANNER_DEFAULTS["stall_iterations"]
+    problem, run = _solve("roll", 6, stall_iterations=n)
+    assert run["status"] == 10 and run["message"].startswith("Stalled: the best feasible")
     assert n < run["iterations"] < PLANNER_DEFAULTS["maxiter"]
     assert run["nlp_violation"] <= 1e-6
     _, full = _solve("roll", 6, stall_iterations=10**6)
@@ -779,7 +781,7 @@ def test_a_stalled_infeasible_run_goes_on_to_the_next_round():
     z0 = initial_guesses(problem)[1][1]
     run = solve_start(problem, z0, rounds=1)
     assert run["status"] == 10 and "least constraint violation" in run["message"]
-    assert run["iterations"] == PLANNER_DEFAULTS["stall_iterations"]
+    assert run["iterations"] == problem.opts["stall_iterations"] == 20  # the task's window
     both = solve_start(problem, z0)
     assert both["iterations"] > run["iterations"]
 
