@@ -325,12 +325,13 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
 
 def warm_up():
     """Load every compiled kernel the planner uses (the B-spline's, the per-sample blocks',
-    the roll integration's, the flight block's) for the array layouts it passes: a process
-    that plans calls it once before its first plan (the planner's worker process does, as
-    it starts), so that the first plan costs no more than the next."""
-    from . import bspline, problem
+    the roll integration's, the flight block's, the restoration's) for the array layouts it
+    passes: a process that plans calls it once before its first plan (the planner's worker
+    process does, as it starts), so that the first plan costs no more than the next."""
+    from . import bspline, problem, trf
     bspline.warm_up()
     problem.warm_up()
+    trf.warm_up()
 
 
 def _lookup(library: Library, name: str):

@@ -127,3 +127,19 @@ def test_planner_restorations_match_scipy(task):
                                     xtol=1e-12, ftol=1e-12, gtol=1e-12)
             assert got.x.tobytes() == ref.x.tobytes()
             assert (got.nfev, got.status) == (ref.nfev, ref.status)
+
+
+def test_compiled_sum_is_numpys():
+    # the kernels' sum reproduces numpy's pairwise summation, not a running sum, at the
+    # sizes a restoration sums (its design vector: 10 to 13 entries) and beyond
+    from dynmanip_core._trf_numba import _pairwise_sum
+    rng = np.random.default_rng(3)
+    running_differs = 0
+    for n in list(range(1, 40)) * 50 + [64, 100, 128]:
+        a = rng.standard_normal(n) * 10.0 ** rng.integers(-6, 6, n)
+        assert _pairwise_sum(a) == np.sum(a), n
+        running = 0.0
+        for v in a:
+            running += v
+        running_differs += running != np.sum(a)
+    assert running_differs > 0  # the check can tell the two summations apart
