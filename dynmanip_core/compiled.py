@@ -2,8 +2,7 @@
 
 ``_roll_numba``, ``_bspline_numba``, ``_sample_numba``, ``_flight_numba`` and ``_trf_numba``
 import numba (0.2 s, more on a cold start), so the modules that call them load them here, at
-their
-first call, rather than at import: importing the planner does not import numba.
+their first call, rather than at import: importing the planner does not import numba.
 """
 from __future__ import annotations
 
