@@ -369,6 +369,7 @@ class ManipulationProblem:
         self._cache_key = None
         self._cache = None
         self._grid = None
+        self._dt_dz, self._dT_dz = {}, None  # constant derivatives of the sample times
         self.n_evaluations = 0
         self._setup_geometry()
         for k in self.phase_keys:
@@ -513,15 +514,23 @@ class ManipulationProblem:
         return vals[:3], self._arm_derivatives(B, vals, T, t, dt_dz, dT_dz)
 
     def _times(self, key, fractions, dur):
-        """Sample times in phase ``key`` at the given fractions of it, with d t/dz."""
+        """Sample times in phase ``key`` at the given fractions of it, with d t/dz (the
+        same at every iterate: made once per phase, shared, never written; not flagged
+        read-only, which would make numba compile the kernels anew for it)."""
         start = 0.0
-        dt_dz = np.zeros((len(fractions), self.n))
         for k in self.contact_phases:
             if k == key:
                 break
             start += dur[k]
-            dt_dz[:, self.i_dur[k]] = 1.0
-        dt_dz[:, self.i_dur[key]] = fractions
+        dt_dz = self._dt_dz.get(key)  # a phase has one grid (the roll's RK4 half-steps)
+        if dt_dz is None or dt_dz.shape[0] != len(fractions):
+            dt_dz = np.zeros((len(fractions), self.n))
+            for k in self.contact_phases:
+                if k == key:
+                    break
+                dt_dz[:, self.i_dur[k]] = 1.0
+            dt_dz[:, self.i_dur[key]] = fractions
+            self._dt_dz[key] = dt_dz
         return start + fractions * dur[key], dt_dz
 
     def _grids(self):
@@ -554,9 +563,12 @@ class ManipulationProblem:
         self.n_evaluations += 1
         knots, dur, mu = self.unpack(z)
         T = sum(dur[k] for k in self.contact_phases)
-        dT_dz = np.zeros(self.n)
-        for k in self.contact_phases:
-            dT_dz[self.i_dur[k]] = 1.0
+        dT_dz = self._dT_dz
+        if dT_dz is None:  # the same at every iterate: made once, shared, never written
+            dT_dz = np.zeros(self.n)
+            for k in self.contact_phases:
+                dT_dz[self.i_dur[k]] = 1.0
+            self._dT_dz = dT_dz
         it = {"z": np.asarray(z, dtype=float), "knots": knots, "dur": dur, "mu": mu, "T": T,
               "dT_dz": dT_dz, "phase": {}, "has_jac": False, "values_only": False,
               "_arm": {}}
@@ -832,7 +844,7 @@ class ManipulationProblem:
 
         def fun(it):
             c, T = it["knots"], it["T"]
-            d = np.diff(c) * (M / T)
+            d = (c[1:] - c[:-1]) * (M / T)  # np.diff(c), without its call
             vals = np.concatenate([(vmax - d) / vmax, (vmax + d) / vmax])
             if it["values_only"]:
                 return vals, None
