@@ -14,7 +14,6 @@ import time
 import warnings
 
 import numpy as np
-from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
 from .bspline import UniformCubicBSpline
@@ -27,6 +26,7 @@ from .plan import ArmTrajectory, ObjectTrajectory, Plan, grid_with_steps
 from .problem import ManipulationProblem, settle_angle
 from .recheck import recheck
 from .roll import RollGeometry, integrate_roll, roll_dynamics
+from .slsqp import minimize_slsqp
 from .start_pool import check_workers, run_starts
 from .trf import least_squares_trf
 
@@ -240,14 +240,13 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     opts = problem.opts
     ev0 = problem.n_evaluations
     t0 = time.perf_counter()
-    cons = []
+    cons = {}
     for kind in ("ineq", "eq"):
         if any(b.kind == kind for b in problem.blocks):
             # values alone where SLSQP asks for values (its line search)
-            cons.append({"type": kind,
-                         "fun": (lambda z, k=kind:
-                                 problem.constraint_values(z, k, jac=False)[0]),
-                         "jac": (lambda z, k=kind: problem.constraint_values(z, k)[1])})
+            cons[kind] = ((lambda z, k=kind: problem.constraint_values(z, k, jac=False)[0]),
+                          (lambda z, k=kind: problem.constraint_values(z, k)[1]))
+    lo, hi = np.array(problem.bounds(), dtype=float).T
     best = {"f": np.inf, "z": None}
     n_stall, stall_ftol, stall_v = (opts["stall_iterations"], opts["stall_ftol"],
                                     opts["stall_violation"])
@@ -301,11 +300,10 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             # values and gradients apart: SLSQP's line search needs values alone
-            res = minimize(problem.objective_value, z, jac=problem.objective_gradient,
-                           method="SLSQP", bounds=problem.bounds(), constraints=cons,
-                           callback=callback,
-                           options={"maxiter": maxiter or opts["maxiter"],
-                                    "ftol": opts["ftol"]})
+            res = minimize_slsqp(problem.objective_value, problem.objective_gradient, z,
+                                 lo, hi, eq=cons.get("eq"), ineq=cons.get("ineq"),
+                                 maxiter=maxiter or opts["maxiter"], ftol=opts["ftol"],
+                                 callback=callback)
         iterations += int(res.nit)
         status, message = int(res.status), str(res.message)
         if stalled is not None:

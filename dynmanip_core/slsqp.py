@@ -1,0 +1,165 @@
+"""SLSQP for the planner: scipy's compiled SLSQP iteration driven directly.
+
+``minimize_slsqp`` runs the SQP iteration of scipy's ``minimize(method="SLSQP")`` (Kraft's
+SLSQP as scipy >= 1.16 compiles it, ``scipy.optimize._slsqplib``) with the driver loop of
+``scipy.optimize._slsqp_py._minimize_slsqp`` (BSD-3-Clause, Copyright (c) 2001-2002
+Enthought, Inc. and 2003-2024 SciPy Developers) cut down to the planner's case: an
+objective with its gradient, equality and inequality constraints with their Jacobians, one
+callable of each kind, finite bounds.  It hands the compiled routine the same arrays at the
+same points in the same order, so its iterates are scipy's bit for bit (test_slsqp.py
+compares the two on problems with known answers and on starts of the shipped tasks).  What
+it drops is the general routine's per-call work: the argument standardisation, the
+callback's signature inspection, the scalar-function wrapper, the constraint dictionaries.
+
+The compiled routine is a private scipy interface.  Where it is not there, or was built
+for another calling convention (checked once, on a small problem with a known answer), the
+planner uses ``scipy.optimize.minimize`` itself, which gives the same answers more slowly.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import OptimizeResult, minimize
+
+EXIT_MODES = {-1: "Gradient evaluation required (g & a)",
+              0: "Optimization terminated successfully",
+              1: "Function evaluation required (f & c)",
+              2: "More equality constraints than independent variables",
+              3: "More than 3*n iterations in LSQ subproblem",
+              4: "Inequality constraints incompatible",
+              5: "Singular matrix E in LSQ subproblem",
+              6: "Singular matrix C in LSQ subproblem",
+              7: "Rank-deficient equality constraint subproblem HFTI",
+              8: "Positive directional derivative for linesearch",
+              9: "Iteration limit reached"}
+
+
+def _compiled():
+    try:
+        from scipy.optimize._slsqplib import slsqp
+    except ImportError:
+        return None
+    return slsqp
+
+
+def _driven(slsqp, fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback):
+    x = np.clip(np.array(x0, dtype=float).reshape(-1), lb, ub)
+    meq = len(np.atleast_1d(eq[0](x))) if eq is not None else 0
+    mieq = len(np.atleast_1d(ineq[0](x))) if ineq is not None else 0
+    m, n = meq + mieq, len(x)
+    xl, xu = lb.copy(), ub.copy()
+    xl[~np.isfinite(lb)] = np.nan
+    xu[~np.isfinite(ub)] = np.nan
+    state = {"acc": ftol, "alpha": 0.0, "f0": 0.0, "gs": 0.0, "h1": 0.0, "h2": 0.0,
+             "h3": 0.0, "h4": 0.0, "t": 0.0, "t0": 0.0, "tol": 10.0 * ftol, "exact": 0,
+             "inconsistent": 0, "reset": 0, "iter": 0, "itermax": int(maxiter), "line": 0,
+             "m": m, "meq": meq, "mode": 0, "n": n}
+    indices = np.zeros([max(m + 2 * n + 2, 1)], dtype=np.int32)
+    size = (n * (n + 1) // 2 + 3 * m * n - (m + 5 * n + 7) * meq + 9 * m + 8 * n * n
+            + 35 * n + meq * meq + 28)
+    if mieq == 0:
+        size += 2 * n * (n + 1)
+    buffer = np.zeros(max(size, 1), dtype=np.float64)
+    fx = fun(np.copy(x))
+    g = np.atleast_1d(grad(np.copy(x)))
+    mult = np.zeros([max(1, m + 2 * n + 2)], dtype=np.float64)
+    C = np.zeros([max(1, m), n], dtype=np.float64, order="F")
+    d = np.zeros([max(1, m)], dtype=np.float64)
+
+    def normals():
+        if meq:
+            C[:meq, :] = np.atleast_2d(eq[1](x))
+        if mieq:
+            C[meq:m, :] = np.atleast_2d(ineq[1](x))
+
+    def values():
+        if meq:
+            d[:meq] = np.atleast_1d(eq[0](x)).ravel()
+        if mieq:
+            d[meq:m] = np.atleast_1d(ineq[0](x)).ravel()
+
+    if m:
+        normals()
+        values()
+    iter_prev = 0
+    while True:
+        slsqp(state, fx, g, C, d, x, mult, xl, xu, buffer, indices)
+        if state["mode"] == 1:  # values wanted at the new x (the line search)
+            fx = fun(np.copy(x))
+            if m:
+                values()
+        if state["mode"] == -1:  # gradients wanted: a new iterate
+            g = np.atleast_1d(grad(np.copy(x)))
+            if m:
+                normals()
+        if state["iter"] > iter_prev and callback is not None:
+            try:
+                callback(np.copy(x))
+            except StopIteration:
+                break
+        if abs(state["mode"]) != 1:
+            break
+        iter_prev = state["iter"]
+    mode = state["mode"]
+    return OptimizeResult(x=x, fun=fx, jac=g, nit=state["iter"], status=mode,
+                          message=EXIT_MODES[mode], success=mode == 0, multipliers=mult[:m])
+
+
+def _scipy(fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback):
+    cons = []
+    if ineq is not None:
+        cons.append({"type": "ineq", "fun": ineq[0], "jac": ineq[1]})
+    if eq is not None:
+        cons.append({"type": "eq", "fun": eq[0], "jac": eq[1]})
+    return minimize(fun, x0, jac=grad, method="SLSQP", bounds=list(zip(lb, ub)),
+                    constraints=cons, callback=callback,
+                    options={"maxiter": maxiter, "ftol": ftol})
+
+
+def minimize_slsqp(fun, grad, x0, lb, ub, eq=None, ineq=None, maxiter=100, ftol=1e-6,
+                   callback=None, driven: bool | None = None) -> OptimizeResult:
+    """Minimise fun(x) subject to eq[0](x) = 0, ineq[0](x) >= 0 and lb <= x <= ub (finite)
+    from x0, as ``scipy.optimize.minimize(fun, x0, jac=grad, method="SLSQP", bounds,
+    constraints, callback, options={"maxiter", "ftol"})`` does.  ``eq`` and ``ineq`` are
+    (values, Jacobian) pairs of callables or None; ``callback(x)`` after each iteration
+    may raise StopIteration to end the run.  Result fields x, fun, jac, nit, status,
+    message, success.  ``driven`` None: the direct driver where it works (module
+    docstring), else ``minimize``; True or False forces one."""
+    lb = np.asarray(lb, dtype=float)
+    ub = np.asarray(ub, dtype=float)
+    if driven is None:
+        driven = _driver_works()
+    if driven:
+        return _driven(_compiled(), fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol,
+                       callback)
+    return _scipy(fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback)
+
+
+def _check_driver() -> bool:
+    """Whether the compiled routine is there and answers a small problem as ``minimize``
+    does: min (x0 - 1)^2 + (x1 - 2.5)^2 subject to x0 + x1 = 3, x0 - 2 x1 + 2 >= 0 and
+    bounds [0, 4] (both constraints active at the answer x = (4/3, 5/3))."""
+    slsqp = _compiled()
+    if slsqp is None:
+        return False
+    args = (lambda x: (x[0] - 1) ** 2 + (x[1] - 2.5) ** 2,
+            lambda x: np.array([2 * (x[0] - 1), 2 * (x[1] - 2.5)]), np.array([2.0, 0.0]),
+            np.zeros(2), np.full(2, 4.0),
+            (lambda x: np.array([x[0] + x[1] - 3.0]), lambda x: np.array([[1.0, 1.0]])),
+            (lambda x: np.array([x[0] - 2 * x[1] + 2]), lambda x: np.array([[1.0, -2.0]])),
+            100, 1e-10, None)
+    try:
+        got = _driven(slsqp, *args)
+    except Exception:  # another calling convention: use minimize
+        return False
+    ref = _scipy(*args)
+    return bool(got.x.tobytes() == ref.x.tobytes() and got.nit == ref.nit
+                and got.status == ref.status)
+
+
+_WORKS: list = []
+
+
+def _driver_works() -> bool:
+    if not _WORKS:
+        _WORKS.append(_check_driver())
+    return _WORKS[0]
