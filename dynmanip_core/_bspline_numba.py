@@ -86,3 +86,38 @@ def arm_derivatives(B, vals, T, t, dt_dz, dT_dz):
             for c in range(n):
                 du[k, i, c] += v1 * dt_dz[i, c] + dT * dT_dz[c]
     return du
+
+
+@numba.njit(cache=True)
+def speed_rows(c, T, M, vmax, dT_dz, full):
+    """The speed limits' rows (vmax -+ d_i) / vmax, d_i = (c_{i+1} - c_i) M / T the
+    velocity's control points, and, if ``full``, their Jacobian (2 (K - 1), n) (else an
+    empty one): the numpy reference's operations, entry by entry
+    (:meth:`dynmanip_core.problem.ManipulationProblem._speed_rows_reference`)."""
+    K = c.shape[0]
+    n = dT_dz.shape[0]
+    MT = M / T
+    d = np.empty(K - 1)
+    vals = np.empty(2 * (K - 1))
+    for i in range(K - 1):
+        d[i] = (c[i + 1] - c[i]) * MT
+        vals[i] = (vmax - d[i]) / vmax
+        vals[K - 1 + i] = (vmax + d[i]) / vmax
+    if not full:
+        return vals, np.zeros((0, n))
+    J = np.empty((2 * (K - 1), n))
+    for i in range(K - 1):
+        dT = d[i] / T
+        for j in range(n):
+            if j == i + 1:
+                e = 1.0 * MT
+            elif j == i:
+                e = -1.0 * MT
+            elif j < K:
+                e = 0.0 * MT
+            else:
+                e = 0.0
+            e -= dT * dT_dz[j]
+            J[i, j] = -e / vmax
+            J[K - 1 + i, j] = e / vmax
+    return vals, J

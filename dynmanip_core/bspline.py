@@ -90,8 +90,9 @@ def warm_up():
     spline = UniformCubicBSpline(5)
     t = np.linspace(0.0, 1.0, 3)
     B = spline.bases_array(t, 1.0, (0, 1, 2, 3))
-    kernels("_bspline_numba").arm_derivatives(B, B @ np.zeros(5), 1.0, t, np.zeros((3, 6)),
-                                              np.zeros(6))
+    k = kernels("_bspline_numba")
+    k.arm_derivatives(B, B @ np.zeros(5), 1.0, t, np.zeros((3, 6)), np.zeros(6))
+    k.speed_rows(np.zeros(6)[:5], 1.0, 2, 1.0, np.zeros(6), True)  # the knots: a slice of z
 
 
 class UniformCubicBSpline:

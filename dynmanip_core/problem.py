@@ -838,13 +838,27 @@ class ManipulationProblem:
     def add_speed_limits(self):
         """|dtheta| <= vmax everywhere: the velocity is a quadratic B-spline whose control
         points are d_i = (c_{i+1} - c_i) M / T, so |d_i| <= vmax bounds it (convex hull)."""
-        vmax = self.opts["speed_fraction"] * self.arm.motor.max_speed
+        vmax = float(self.opts["speed_fraction"] * self.arm.motor.max_speed)
+        M = self.spline.n_segments
+
+        def fun(it):
+            values_only = it["values_only"]
+            vals, J = kernels("_bspline_numba").speed_rows(it["knots"], float(it["T"]), M,
+                                                           vmax, it["dT_dz"], not values_only)
+            return vals, None if values_only else J
+        self._speed_rows_reference = self._speed_limits_reference(vmax)
+        return self._add(Block("speed_limits", "ineq", 2 * (self.K - 1),
+                               "fraction of the speed limit"), fun)
+
+    def _speed_limits_reference(self, vmax):
+        """The speed limits' rows in numpy, the compiled kernel's reference
+        (:func:`dynmanip_core._bspline_numba.speed_rows`; test_bspline.py)."""
         M, K = self.spline.n_segments, self.K
         D = (np.eye(K, k=1) - np.eye(K))[:-1]  # d(c_{i+1} - c_i) / dc
 
         def fun(it):
             c, T = it["knots"], it["T"]
-            d = (c[1:] - c[:-1]) * (M / T)  # np.diff(c), without its call
+            d = np.diff(c) * (M / T)
             vals = np.concatenate([(vmax - d) / vmax, (vmax + d) / vmax])
             if it["values_only"]:
                 return vals, None
@@ -852,8 +866,7 @@ class ManipulationProblem:
             J[:, :K] = D * (M / T)
             J -= (d / T)[:, None] * it["dT_dz"][None, :]
             return vals, np.concatenate([-J / vmax, J / vmax])
-        return self._add(Block("speed_limits", "ineq", 2 * (K - 1),
-                               "fraction of the speed limit"), fun)
+        return fun
 
     def add_grasp(self, key):
         g = self.geom[key]

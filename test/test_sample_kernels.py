@@ -342,11 +342,32 @@ def test_values_alone_stay_values_alone(monkeypatch):
     assert calls and all(full for _, full in calls)
 
 
+@pytest.mark.parametrize("task", sorted(LIB.tasks))
+def test_speed_rows_are_the_reference(task):
+    # the speed limits' kernel (dynmanip_core._bspline_numba.speed_rows) against its numpy
+    # reference, values alone and with the Jacobian, at every start and 10 perturbations
+    t = LIB.tasks[task]
+    problem = ManipulationProblem(LIB.arm, LIB.objects[t.object], t).add_defaults()
+    fun = problem._block_funs[[b.name for b in problem.blocks].index("speed_limits")]
+    rng = np.random.default_rng(7)
+    for _, z0 in initial_guesses(problem):
+        for z in [z0] + [z0 * (1 + 1e-3 * rng.standard_normal(z0.size)) for _ in range(10)]:
+            for full in (False, True):
+                problem._cache_key = None
+                it = problem.iterate(z, jac=full)
+                it["values_only"] = not full
+                (v, J), (v_ref, J_ref) = fun(it), problem._speed_rows_reference(it)
+                it["values_only"] = False
+                assert v.tobytes() == v_ref.tobytes()
+                assert (J is None and J_ref is None) if not full else \
+                    J.tobytes() == J_ref.tobytes()
+
+
 def test_warm_up_loads_every_signature_the_planner_uses():
-    """In a fresh process, after problem.warm_up, evaluating every task's NLP (values and
-    Jacobians; every task of the shipped config, with and without the exact roll onset, and
-    with obstacles) compiles no new specialisation of the kernels; importing the planner
-    did not import numba."""
+    """In a fresh process, after problem.warm_up and the B-spline's, evaluating every
+    task's NLP (values and Jacobians; every task of the shipped config, with and without
+    the exact roll onset, and with obstacles) compiles no new specialisation of the
+    kernels (the speed limits' among them); importing the planner did not import numba."""
     script = textwrap.dedent("""
         import dataclasses, sys
         from dynmanip_core.config import load_library
@@ -354,8 +375,10 @@ def test_warm_up_loads_every_signature_the_planner_uses():
         assert "numba" not in sys.modules
         from dynmanip_core.problem import warm_up
         warm_up()
-        from dynmanip_core import _sample_numba as k
-        kernels = (k.grasp_rows, k.roll_rows, k.landing_rows)
+        from dynmanip_core import _bspline_numba as kb, _sample_numba as k
+        from dynmanip_core.bspline import warm_up as warm_up_bspline
+        warm_up_bspline()
+        kernels = (k.grasp_rows, k.roll_rows, k.landing_rows, kb.speed_rows)
         before = [list(f.signatures) for f in kernels]
         lib = load_library()
         table = lib.tasks["snatch"].obstacles
