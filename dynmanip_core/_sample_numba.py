@@ -14,7 +14,8 @@ function ``fun`` (``ManipulationProblem._grasp_sample``, ``._roll_sample``, ``ad
 copies of the inputs, copy j with ``i h`` added to input j (one copy, input 0 perturbed, for
 values alone), and returns the real parts of copy 0 as the values (m, p) and the imaginary
 parts over h as the partials, laid out (m, k, p) as complex_step's before its moveaxis (the
-caller takes the (m, p, k) view, so that numpy's einsum over them rounds the same). The
+caller takes the (m, p, k) view, so that numpy's einsum over them rounds the same; the
+compiled chain rule, :func:`chain_partials`, sums as that einsum does). The
 complex numbers are pairs of floats here, and every operation rounds as numpy's does on this
 project's machines, so the values and the partials are the reference's to the last bit
 (``test/test_sample_kernels.py`` checks that):
@@ -435,3 +436,31 @@ def landing_rows(th_, dth_, ddth_, psi_, dpsi_, mu, par, h, full):
             for r in range(nr):
                 parts[r, j] = row[r, 1] / h
     return vals, parts
+
+
+@numba.njit(cache=True)
+def chain_partials(parts, du, dpsi_dz, ddpsi_dz, i_mu):
+    """A block's Jacobian (m, p, n) from its rows' partials (m, p, k) w.r.t. the sample's
+    inputs and the inputs' derivatives w.r.t. the design vector: sum over theta, dtheta,
+    ddtheta of parts[..., q] du[q] (from 0, in that order, as numpy's einsum
+    ``"mpk,kpn->mpn"`` sums), then, for a roll (dpsi_dz (p, n) not empty), plus
+    (parts[..., 3] dpsi_dz + parts[..., 4] ddpsi_dz), then, with mu free (i_mu >= 0),
+    plus mu's partial (the last input) in mu's column: the numpy reference's operations
+    (``ManipulationProblem.add_grasp``, ``.add_roll``), entry by entry."""
+    M, P, nk = parts.shape[0], parts.shape[1], parts.shape[2]
+    n = du.shape[2]
+    roll = dpsi_dz.shape[0] > 0
+    out = np.empty((M, P, n))
+    for m in range(M):
+        for p in range(P):
+            for j in range(n):
+                s = 0.0
+                s += parts[m, p, 0] * du[0, p, j]
+                s += parts[m, p, 1] * du[1, p, j]
+                s += parts[m, p, 2] * du[2, p, j]
+                if roll:
+                    s += parts[m, p, 3] * dpsi_dz[p, j] + parts[m, p, 4] * ddpsi_dz[p, j]
+                out[m, p, j] = s
+            if i_mu >= 0:
+                out[m, p, i_mu] += parts[m, p, nk - 1]
+    return out

@@ -46,6 +46,7 @@ CS_H = 1e-30
 #: kernels of :mod:`dynmanip_core._sample_numba` (False: with their numpy reference functions
 #: and :func:`complex_step`; the same numbers to the last bit, test/test_sample_kernels.py)
 COMPILED_SAMPLES = True
+NO_PSI = np.zeros((0, 0))  # chain_partials' roll derivatives for a block without a roll
 SETTLE_FRACTIONS = tuple(np.linspace(0.0, 0.999, 9)[1:])  # of the way to the flush edge
 DEFAULT_DURATIONS = {"g1": (0.05, 1.5), "roll": (0.03, 1.0), "g2": (0.05, 1.5),
                      "flight": (0.08, 1.2)}
@@ -164,6 +165,12 @@ def warm_up():
                     obst, CS_H, full)  # the roll's samples: every other half-step, views
         k.landing_rows(1.0, 1.0, 1.0, 1.0, 1.0, 1.0, np.ones(len(k.LANDING_PARAMS)), CS_H,
                        full)
+    # the Jacobians' chain rule: the partials a transposed view; a grasp's du contiguous,
+    # the roll's du and psi derivatives strided views of the RK4 half-step grid
+    parts = np.ones((6, 4, 3)).transpose(0, 2, 1)
+    k.chain_partials(parts, np.ones((3, 3, 5)), NO_PSI, NO_PSI, 4)
+    grid = np.ones((3, 6, 5))[:, ::2]
+    k.chain_partials(parts, grid, grid[0], grid[1], -1)
 
 
 def _perturbation(nk, i, shape):
@@ -885,11 +892,15 @@ class ManipulationProblem:
             vals = vals - margins
             if parts is None:
                 return vals.reshape(-1), None
-            du = ph["du"]
-            jac = np.einsum("mpk,kpn->mpn", parts[..., :3], du)
-            if self.mu_free:
-                jac[..., self.i_mu] += parts[..., 3]
+            if COMPILED_SAMPLES:
+                jac = kernels("_sample_numba").chain_partials(parts, ph["du"], NO_PSI, NO_PSI,
+                                                              i_mu)
+            else:
+                jac = np.einsum("mpk,kpn->mpn", parts[..., :3], ph["du"])
+                if self.mu_free:
+                    jac[..., self.i_mu] += parts[..., 3]
             return vals.reshape(-1), jac.reshape(-1, self.n)
+        i_mu = self.i_mu if self.mu_free else -1
         # margins inside the cone at the samples: friction rows cone_margin, end normal
         # forces tip_margin -- except where the phase hands over to a roll (the last sample
         # of g1 before a roll, the first of g2 after one), where an end force must reach 0
@@ -1093,11 +1104,17 @@ class ManipulationProblem:
             keep[4:6, -1] = False
             if parts is None:
                 return vals[keep], None
-            jac = np.einsum("mpk,kpn->mpn", parts[..., :3], ph["du"])
-            jac += parts[..., 3:4] * ph["dpsi_dz"][None] + parts[..., 4:5] * ph["ddpsi_dz"][None]
-            if self.mu_free:
-                jac[..., self.i_mu] += parts[..., 5]
+            if COMPILED_SAMPLES:
+                jac = kernels("_sample_numba").chain_partials(parts, ph["du"], ph["dpsi_dz"],
+                                                              ph["ddpsi_dz"], i_mu)
+            else:
+                jac = np.einsum("mpk,kpn->mpn", parts[..., :3], ph["du"])
+                jac += (parts[..., 3:4] * ph["dpsi_dz"][None]
+                        + parts[..., 4:5] * ph["ddpsi_dz"][None])
+                if self.mu_free:
+                    jac[..., self.i_mu] += parts[..., 5]
             return vals[keep], jac[keep]
+        i_mu = self.i_mu if self.mu_free else -1
         n_obs = len(self.task.obstacles)
         ineq = self._add(Block("roll", "ineq", (6 + n_obs) * self.p_roll - 4,
                                "m g (cone); peak torque; rad (psi bounds)", "roll"), fun)
