@@ -41,6 +41,9 @@ def bases(t, T, M, K, orders, PC, DC):
     no = orders.shape[0]
     B = np.zeros((no, n, K))
     MT = M / T
+    scales = np.empty(no)  # (M / T)^k of each order, libm's pow as the reference's
+    for a in range(no):
+        scales[a] = math.pow(MT, float(orders[a]))
     tp = np.empty(4)
     pw = np.empty(4)
     for i in range(n):
@@ -53,7 +56,7 @@ def bases(t, T, M, K, orders, PC, DC):
         tp[3] = math.pow(tau, 3.0)
         for a in range(no):
             k = orders[a]
-            scale = math.pow(MT, float(k))
+            scale = scales[a]
             for p in range(4):  # column p of the order's power row: coefficient tau^(p - k)
                 pw[p] = tp[p - k] * DC[k, p] if p >= k else 0.0
             for c in range(4):
