@@ -636,7 +636,7 @@ class ManipulationProblem:
                 N, cs = grid["N"], grid["cs"]
                 dh = np.zeros(self.n)
                 dh[self.i_dur[key]] = 1.0 / N
-                dy = it["_roll"].sensitivities(np.moveaxis(du, 0, 1), dh,
+                dy = it["_roll"].sensitivities(du.transpose(1, 0, 2), dh,  # moveaxis(du, 0, 1)
                                                np.zeros((2, self.n)))
                 ph.update(du=du[:, ::2 * cs], dpsi_dz=dy[::cs, 0], ddpsi_dz=dy[::cs, 1])
             else:
@@ -1087,6 +1087,7 @@ class ManipulationProblem:
         sample = self._roll_sample()
         roll_kernel = self._roll_kernel()
         psi_goal = self.roll["psi_goal"]
+        keeps = {}  # the rows kept, by the rows' shape (made once)
 
         def fun(it):
             ph = it["phase"]["roll"]
@@ -1099,9 +1100,11 @@ class ManipulationProblem:
                 vals, parts = complex_step(sample, [u[0], u[1], u[2], ph["psi"], ph["dpsi"],
                                                     mu], values_only=it["values_only"])
             # cone and torque at every sample; psi bounds at interior samples only
-            keep = np.ones(vals.shape, dtype=bool)
-            keep[4:6, 0] = False
-            keep[4:6, -1] = False
+            keep = keeps.get(vals.shape)
+            if keep is None:
+                keep = keeps[vals.shape] = np.ones(vals.shape, dtype=bool)
+                keep[4:6, 0] = False
+                keep[4:6, -1] = False
             if parts is None:
                 return vals[keep], None
             if COMPILED_SAMPLES:
