@@ -439,6 +439,23 @@ def landing_rows(th_, dth_, ddth_, psi_, dpsi_, mu, par, h, full):
 
 
 @numba.njit(cache=True)
+def chain_partials_kept(parts, du, dpsi_dz, ddpsi_dz, i_mu, keep):
+    """:func:`chain_partials` of the rows (m, p) with keep[m, p] only, in numpy's order of
+    ``jac[keep]`` (m major): (number kept, n)."""
+    jac = chain_partials(parts, du, dpsi_dz, ddpsi_dz, i_mu)
+    M, P, n = jac.shape
+    out = np.empty((int(keep.sum()), n))
+    r = 0
+    for m in range(M):
+        for p in range(P):
+            if keep[m, p]:
+                for j in range(n):
+                    out[r, j] = jac[m, p, j]
+                r += 1
+    return out
+
+
+@numba.njit(cache=True)
 def chain_partials(parts, du, dpsi_dz, ddpsi_dz, i_mu):
     """A block's Jacobian (m, p, n) from its rows' partials (m, p, k) w.r.t. the sample's
     inputs and the inputs' derivatives w.r.t. the design vector: sum over theta, dtheta,

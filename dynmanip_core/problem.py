@@ -170,7 +170,7 @@ def warm_up():
     parts = np.ones((6, 4, 3)).transpose(0, 2, 1)
     k.chain_partials(parts, np.ones((3, 3, 5)), NO_PSI, NO_PSI, 4)
     grid = np.ones((3, 6, 5))[:, ::2]
-    k.chain_partials(parts, grid, grid[0], grid[1], -1)
+    k.chain_partials_kept(parts, grid, grid[0], grid[1], -1, np.ones((6, 3), dtype=bool))
 
 
 def _perturbation(nk, i, shape):
@@ -373,6 +373,7 @@ class ManipulationProblem:
         self.i_mu = self.n - 1 if self.mu_free else None
         self.blocks: list[Block] = []
         self._block_funs = []
+        self._funs_of_kind: dict = {}  # kind -> its blocks' functions (constraint_values)
         self._cache_key = None
         self._cache = None
         self._grid = None
@@ -646,6 +647,7 @@ class ManipulationProblem:
     def _add(self, block: Block, fun):
         self.blocks.append(block)
         self._block_funs.append(fun)
+        self._funs_of_kind = {}
         return block
 
     def _mu_grad(self, it, d_mu):
@@ -1108,8 +1110,8 @@ class ManipulationProblem:
             if parts is None:
                 return vals[keep], None
             if COMPILED_SAMPLES:
-                jac = kernels("_sample_numba").chain_partials(parts, ph["du"], ph["dpsi_dz"],
-                                                              ph["ddpsi_dz"], i_mu)
+                return vals[keep], kernels("_sample_numba").chain_partials_kept(
+                    parts, ph["du"], ph["dpsi_dz"], ph["ddpsi_dz"], i_mu, keep)
             else:
                 jac = np.einsum("mpk,kpn->mpn", parts[..., :3], ph["du"])
                 jac += (parts[..., 3:4] * ph["dpsi_dz"][None]
@@ -1597,6 +1599,10 @@ class ManipulationProblem:
         ``jac`` False (values, None), skipping the derivatives (same values)."""
         it = self.iterate(z, jac=jac)
         key = "vals_" + kind
+        funs = self._funs_of_kind.get(kind)
+        if funs is None:  # the blocks of this kind, in order (made again after an _add)
+            funs = self._funs_of_kind[kind] = [
+                fun for block, fun in zip(self.blocks, self._block_funs) if block.kind == kind]
         if not jac:
             if key in it:
                 return it[key][0], None
@@ -1604,19 +1610,17 @@ class ManipulationProblem:
             if vkey not in it:
                 it["values_only"] = True
                 try:
-                    vals = [fun(it)[0] for block, fun in zip(self.blocks, self._block_funs)
-                            if block.kind == kind]
+                    vals = [fun(it)[0] for fun in funs]
                 finally:
                     it["values_only"] = False
                 it[vkey] = np.concatenate(vals) if vals else np.zeros(0)
             return it[vkey], None
         if key not in it:
             vals, jacs = [], []
-            for block, fun in zip(self.blocks, self._block_funs):
-                if block.kind == kind:
-                    v, j = fun(it)
-                    vals.append(v)
-                    jacs.append(j)
+            for fun in funs:
+                v, j = fun(it)
+                vals.append(v)
+                jacs.append(j)
             it[key] = (np.concatenate(vals) if vals else np.zeros(0),
                        np.concatenate(jacs) if jacs else np.zeros((0, self.n)))
         return it[key]

@@ -379,7 +379,7 @@ def test_warm_up_loads_every_signature_the_planner_uses():
         from dynmanip_core.bspline import warm_up as warm_up_bspline
         warm_up_bspline()
         kernels = (k.grasp_rows, k.roll_rows, k.landing_rows, k.chain_partials,
-                   kb.speed_rows)
+                   k.chain_partials_kept, kb.speed_rows)
         before = [list(f.signatures) for f in kernels]
         lib = load_library()
         table = lib.tasks["snatch"].obstacles
