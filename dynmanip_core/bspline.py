@@ -82,6 +82,9 @@ def _orders_array(orders) -> np.ndarray:
     return arr
 
 
+_ORDERS_0123 = _orders_array((0, 1, 2, 3))
+
+
 def warm_up():
     """Load the compiled kernels now (from numba's cache, or compile them once per machine
     and source change) for the array layouts the planner passes, so that the first plan
@@ -134,6 +137,13 @@ class UniformCubicBSpline:
             t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))
         return k.bases(t, float(T), self.n_segments, self.n_knots, _orders_array(orders),
                        _POWER_COEFFS, _DERIV_ARRAY)
+
+    def bases_0123(self, t: np.ndarray, T: float) -> np.ndarray:
+        """:meth:`bases_array` for orders (0, 1, 2, 3) without its argument checks, for
+        callers that pass a contiguous float64 t and a float T > 0 (the planner's
+        iterates, every evaluation)."""
+        return kernels("_bspline_numba").bases(t, T, self.n_segments, self.n_knots,
+                                               _ORDERS_0123, _POWER_COEFFS, _DERIV_ARRAY)
 
     def _bases_reference(self, t, T: float, orders=(0, 1, 2)) -> list:
         """The numpy implementation of :meth:`bases`, kept as its reference

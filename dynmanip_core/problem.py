@@ -509,7 +509,7 @@ class ManipulationProblem:
     # ----------------------------------------------------------------- shared iterate
     def _arm_values(self, knots, T, t):
         """theta and its derivatives of orders 0..3 (4, m) at times t, with the bases."""
-        B = self.spline.bases_array(t, T, (0, 1, 2, 3))
+        B = self.spline.bases_0123(t, float(T))  # t: the iterate's own float64 times
         return B, B @ knots  # (4, m, K), (4, m)
 
     def _arm_derivatives(self, B, vals, T, t, dt_dz, dT_dz):
