@@ -326,10 +326,11 @@ def warm_up():
     the roll integration's, the flight block's, the restoration's) for the array layouts it
     passes: a process that plans calls it once before its first plan (the planner's worker
     process does, as it starts), so that the first plan costs no more than the next."""
-    from . import bspline, problem, trf
+    from . import bspline, problem, slsqp, trf
     bspline.warm_up()
     problem.warm_up()
     trf.warm_up()
+    slsqp._driver_works()  # its one check of scipy's compiled SLSQP routine
 
 
 def _lookup(library: Library, name: str):
