@@ -193,7 +193,8 @@ def restore_feasibility(problem: ManipulationProblem, z0, max_nfev: int = 60,
     ``stall_violation``) over the last ``stall`` accepted steps: a plateau, from which more
     evaluations gain nothing.  Returns (z, function evaluations)."""
     residual, jacobian, lo, hi = restoration_least_squares(problem)
-    z0 = np.clip(z0, lo, hi)
+    # within the problem's own bounds (a fixed duration at its value, not hi's 1e-12 above)
+    z0 = np.clip(z0, lo, np.array(problem.bounds(), dtype=float)[:, 1])
     if tol is not None and nlp_violation(problem, z0) <= tol:
         return z0, 0
     costs = []
