@@ -861,7 +861,7 @@ class ManipulationProblem:
 
     def _speed_limits_reference(self, vmax):
         """The speed limits' rows in numpy, the compiled kernel's reference
-        (:func:`dynmanip_core._bspline_numba.speed_rows`; test_bspline.py)."""
+        (:func:`dynmanip_core._bspline_numba.speed_rows`; test_sample_kernels.py)."""
         M, K = self.spline.n_segments, self.K
         D = (np.eye(K, k=1) - np.eye(K))[:-1]  # d(c_{i+1} - c_i) / dc
 
@@ -1089,7 +1089,11 @@ class ManipulationProblem:
         sample = self._roll_sample()
         roll_kernel = self._roll_kernel()
         psi_goal = self.roll["psi_goal"]
-        keeps = {}  # the rows kept, by the rows' shape (made once)
+        # the rows kept: cone and torque at every sample; psi bounds at interior samples only
+        n_obs = len(self.task.obstacles)
+        keep = np.ones((6 + n_obs, self.p_roll), dtype=bool)
+        keep[4:6, 0] = False
+        keep[4:6, -1] = False
 
         def fun(it):
             ph = it["phase"]["roll"]
@@ -1101,12 +1105,6 @@ class ManipulationProblem:
                 mu = np.full(u.shape[1], float(it["mu"]))
                 vals, parts = complex_step(sample, [u[0], u[1], u[2], ph["psi"], ph["dpsi"],
                                                     mu], values_only=it["values_only"])
-            # cone and torque at every sample; psi bounds at interior samples only
-            keep = keeps.get(vals.shape)
-            if keep is None:
-                keep = keeps[vals.shape] = np.ones(vals.shape, dtype=bool)
-                keep[4:6, 0] = False
-                keep[4:6, -1] = False
             if parts is None:
                 return vals[keep], None
             if COMPILED_SAMPLES:
@@ -1120,7 +1118,6 @@ class ManipulationProblem:
                     jac[..., self.i_mu] += parts[..., 5]
             return vals[keep], jac[keep]
         i_mu = self.i_mu if self.mu_free else -1
-        n_obs = len(self.task.obstacles)
         ineq = self._add(Block("roll", "ineq", (6 + n_obs) * self.p_roll - 4,
                                "m g (cone); peak torque; rad (psi bounds)", "roll"), fun)
 

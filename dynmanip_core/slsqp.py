@@ -17,6 +17,8 @@ planner uses ``scipy.optimize.minimize`` itself, which gives the same answers mo
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.optimize import OptimizeResult, minimize
 
@@ -134,10 +136,12 @@ def minimize_slsqp(fun, grad, x0, lb, ub, eq=None, ineq=None, maxiter=100, ftol=
     return _scipy(fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback)
 
 
-def _check_driver() -> bool:
+@functools.cache
+def _driver_works() -> bool:
     """Whether the compiled routine is there and answers a small problem as ``minimize``
-    does: min (x0 - 1)^2 + (x1 - 2.5)^2 subject to x0 + x1 = 3, x0 - 2 x1 + 2 >= 0 and
-    bounds [0, 4] (both constraints active at the answer x = (4/3, 5/3))."""
+    does (checked once per process): min (x0 - 1)^2 + (x1 - 2.5)^2 subject to x0 + x1 = 3,
+    x0 - 2 x1 + 2 >= 0 and bounds [0, 4] (both constraints active at the answer
+    x = (4/3, 5/3))."""
     slsqp = _compiled()
     if slsqp is None:
         return False
@@ -154,12 +158,3 @@ def _check_driver() -> bool:
     ref = _scipy(*args)
     return bool(got.x.tobytes() == ref.x.tobytes() and got.nit == ref.nit
                 and got.status == ref.status)
-
-
-_WORKS: list = []
-
-
-def _driver_works() -> bool:
-    if not _WORKS:
-        _WORKS.append(_check_driver())
-    return _WORKS[0]
