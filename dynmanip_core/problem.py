@@ -1089,11 +1089,20 @@ class ManipulationProblem:
         sample = self._roll_sample()
         roll_kernel = self._roll_kernel()
         psi_goal = self.roll["psi_goal"]
-        # the rows kept: cone and torque at every sample; psi bounds at interior samples only
+        # the rows kept: cone and torque at every sample; psi bounds at interior samples
+        # only; the obstacle rows at every sample but the first of a task that starts with
+        # the roll: there the object is where the task puts it (theta(0) and psi0 are fixed
+        # by the initial state), so the row is a constant of the request, and a constant
+        # that rounding leaves a little below zero (the snatch's block rests on the table,
+        # 4.6 nm into it) makes every QP's linearisation inconsistent (docs/design-notes.md,
+        # "Consistent linearisations"); _check_initial_clearance refuses a real penetration
         n_obs = len(self.task.obstacles)
         keep = np.ones((6 + n_obs, self.p_roll), dtype=bool)
         keep[4:6, 0] = False
         keep[4:6, -1] = False
+        if self.contact_phases[0] == "roll" and n_obs:
+            keep[6:, 0] = False
+            self._check_initial_clearance(sample)
 
         def fun(it):
             ph = it["phase"]["roll"]
@@ -1118,7 +1127,7 @@ class ManipulationProblem:
                     jac[..., self.i_mu] += parts[..., 5]
             return vals[keep], jac[keep]
         i_mu = self.i_mu if self.mu_free else -1
-        ineq = self._add(Block("roll", "ineq", (6 + n_obs) * self.p_roll - 4,
+        ineq = self._add(Block("roll", "ineq", int(keep.sum()),
                                "m g (cone); peak torque; rad (psi bounds)", "roll"), fun)
 
         rate = self._add_roll_min_rate()
@@ -1170,6 +1179,22 @@ class ManipulationProblem:
             return np.array([ph["psi"][-1] - psi_goal]), ph["dpsi_dz"][-1][None]
         eq = self._add(Block("roll_completed", "eq", 1, "rad", "roll"), fun_done)
         return (ineq,) + rate + (land, eq)
+
+    def _check_initial_clearance(self, sample):
+        """A task that starts with a roll: the object's start pose, which the planner cannot
+        move, must not sink into an obstacle (by more than the re-check's clearance
+        tolerance) -- the obstacle rows the roll block leaves out at its first sample."""
+        from .recheck import TOLERANCES
+        task = self.task
+        rows = sample(np.array([task.initial_theta]), np.array([task.initial_dtheta]),
+                      np.zeros(1), np.array([self.roll["psi0"]]), np.zeros(1),
+                      np.ones(1))[6:, 0]
+        depth = -float(np.min(rows)) * self.opts["clearance_scale"]
+        if depth > TOLERANCES["clearance"]:
+            names = [ob.name for ob in task.obstacles]
+            raise ValueError(f"task {task.name!r}: the object's initial pose sinks "
+                             f"{depth * 1e3:.3f} mm into obstacle "
+                             f"{names[int(np.argmin(rows))]!r}")
 
     def _add_roll_min_rate(self):
         """The least roll rate (planner option ``roll_min_rate``, off at 0): at every roll

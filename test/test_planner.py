@@ -21,6 +21,7 @@ end-to-end planning and replay of the paper's tasks live elsewhere.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import json
 import re
@@ -423,8 +424,10 @@ def expected_sizes(task, K, p):
     p_roll = (p - 1) * PLANNER_DEFAULTS.get("roll_rows_per_sample", 1) + 1
     return {"initial_state": 2, "speed_limits": 2 * (K - 1),  # both signs, K - 1 velocity
             "grasp[g1]": (6 + n_obs) * p, "grasp[g2]": (6 + n_obs) * p,  # knots (hull)
-            # the roll's psi bounds are left out at its first and last sample
-            "roll": (6 + n_obs) * p_roll - 4, "roll_completed": 1,
+            # the roll's psi bounds are left out at its first and last sample, and its
+            # obstacle rows at its first where the task starts with it (the initial pose)
+            "roll": (6 + n_obs) * p_roll - 4 - (n_obs if task.phases[0] == "r" else 0),
+            "roll_completed": 1,
             # the landing edge's impulse inside the friction cone (2), and no tipping on
             # over the far vertex after its impact (1, where the impact can leave the
             # object turning that way: not a rectangle landing on its long face)
@@ -687,7 +690,17 @@ BAD_REQUESTS = [
     ("sparse re-check", lambda: recheck(build("carry"), design_points(build("carry"))[0],
                                         density=2),
      ValueError, r"density must be >= 4"),
+    ("initial pose in an obstacle", lambda: build(raised_table(1e-3)), ValueError,
+     r"snatch.*initial pose sinks 1\.000 mm into obstacle 'table'"),
 ]
+
+
+def raised_table(dy):
+    """The snatch with its table dy higher (the block's start pose then inside it)."""
+    t = LIB.tasks["snatch"]
+    return dataclasses.replace(t, obstacles=tuple(
+        dataclasses.replace(o, start=(o.start[0], o.start[1] + dy),
+                            end=(o.end[0], o.end[1] + dy)) for o in t.obstacles))
 
 
 @pytest.mark.parametrize("what,call,exc,pattern", BAD_REQUESTS,
@@ -1039,3 +1052,35 @@ def test_recheck_rejects_a_vertex_grazing_the_arm_in_flight():
     bad = {c["constraint"]: c["violation"] for c in chk["violations"]}
     assert not chk["feasible"] and list(bad) == ["catch.clearance"]
     assert bad["catch.clearance"] == pytest.approx(2.0e-4, rel=0.05)
+
+
+def test_snatch_linearisations_are_consistent():
+    """The first QP subproblem SLSQP solves at each snatch start (after its restoration) is
+    consistent: SLSQP need not fall back on its augmented problem.  With the table row at
+    the roll's first sample -- a constant of the request that rounding put 4.6 nm into the
+    table -- every one was inconsistent (docs/design-notes.md, "Consistent
+    linearisations").  A table lowered 1e-6 m below the block leaves the plans' rows
+    unchanged elsewhere and the request accepted."""
+    from dynmanip_core import slsqp
+    routine = slsqp._compiled()
+    if routine is None:
+        pytest.skip("scipy's compiled SLSQP routine is not available")
+    build(raised_table(-1e-6))  # a table just clear of the block: accepted
+    problem = build("snatch")
+    lo, hi = np.array(problem.bounds(), dtype=float).T
+    for _, z0 in initial_guesses(problem):
+        z = np.clip(restore_feasibility(problem, z0)[0], lo, hi)
+        ce, Je = problem.constraint_values(z, "eq")
+        ci, Ji = problem.constraint_values(z, "ineq")
+        n, meq, m = problem.n, len(ce), len(ce) + len(ci)
+        state = {"acc": 1e-10, "alpha": 0.0, "f0": 0.0, "gs": 0.0, "h1": 0.0, "h2": 0.0,
+                 "h3": 0.0, "h4": 0.0, "t": 0.0, "t0": 0.0, "tol": 1e-9, "exact": 0,
+                 "inconsistent": 0, "reset": 0, "iter": 0, "itermax": 10, "line": 0,
+                 "m": m, "meq": meq, "mode": 0, "n": n}
+        size = (n * (n + 1) // 2 + 3 * m * n - (m + 5 * n + 7) * meq + 9 * m + 8 * n * n
+                + 35 * n + meq * meq + 28)
+        routine(state, float(problem.objective_value(z)), problem.objective_gradient(z),
+                np.asfortranarray(np.vstack([Je, Ji])), np.concatenate([ce, ci]), z.copy(),
+                np.zeros(m + 2 * n + 2), lo.copy(), hi.copy(), np.zeros(size),
+                np.zeros(m + 2 * n + 2, dtype=np.int32))
+        assert state["mode"] == 1 and state["h4"] == 1.0, state
