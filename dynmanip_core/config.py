@@ -597,7 +597,10 @@ def _planner_options(src, key, value) -> tuple:
     out = []
     for name in sorted(raw):
         default, k = PLANNER_DEFAULTS[name], _join(key, name)
-        if isinstance(default, bool):
+        if name == "slsqp":
+            from .problem import SLSQP_BACKENDS
+            v = _known(src, k, raw[name], dict.fromkeys(SLSQP_BACKENDS), "SLSQP backend")
+        elif isinstance(default, bool):
             v = _boolean(src, k, raw[name])
         elif isinstance(default, int):
             v = _integer(src, k, raw[name],

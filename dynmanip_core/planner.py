@@ -304,7 +304,7 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
             res = minimize_slsqp(problem.objective_value, problem.objective_gradient, z,
                                  lo, hi, eq=cons.get("eq"), ineq=cons.get("ineq"),
                                  maxiter=maxiter or opts["maxiter"], ftol=opts["ftol"],
-                                 callback=callback)
+                                 callback=callback, backend=opts["slsqp"])
         iterations += int(res.nit)
         status, message = int(res.status), str(res.message)
         if stalled is not None:
@@ -325,8 +325,10 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
 def warm_up():
     """Load every compiled kernel the planner uses (the B-spline's, the per-sample blocks',
     the roll integration's, the flight block's, the restoration's) for the array layouts it
-    passes: a process that plans calls it once before its first plan (the planner's worker
-    process does, as it starts), so that the first plan costs no more than the next."""
+    passes, and checks scipy's SLSQP routine: a process that plans calls it once before its
+    first plan (the planner's worker process does, as it starts), so that the first plan
+    costs no more than the next.  The numba SLSQP (planner option ``slsqp: numba``) loads at
+    its first use instead (0.3 s)."""
     from . import bspline, problem, slsqp, trf
     bspline.warm_up()
     problem.warm_up()

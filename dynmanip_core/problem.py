@@ -104,11 +104,19 @@ PLANNER_DEFAULTS = {
     "restore_stall_iterations": 0,  # a restoration also ends when its cost has fallen by less
     #                                 than stall_violation (relative) in this many steps
     #                                 (0: off)
+    "slsqp": "scipy",  # who runs SLSQP's iteration: "scipy" (scipy's compiled routine, the
+    #                    shipped plans' path), "numba" (dynmanip_core._slsqp_numba: the same
+    #                    algorithm, its QP subproblems several times faster, rounded
+    #                    otherwise) or "minimize" (scipy.optimize.minimize itself);
+    #                    docs/design-notes.md, "Two SLSQPs"
     "restore_tol": None,  # stop the feasibility restoration once every NLP row is within
     #                       this (None: the least squares runs to its own convergence;
     #                       1e-6, SLSQP's feasible tolerance, saves evaluations but changes
     #                       plans, and gains little: README "Known gaps")
 }
+
+
+SLSQP_BACKENDS = ("scipy", "numba", "minimize")  # dynmanip_core.slsqp.BACKENDS
 
 
 def check_options(options: dict | None) -> dict:
@@ -118,6 +126,9 @@ def check_options(options: dict | None) -> dict:
             raise ValueError(f"unknown planner option {key!r}; known: "
                              f"{', '.join(sorted(PLANNER_DEFAULTS))}")
         opts[key] = value
+    if opts["slsqp"] not in SLSQP_BACKENDS:
+        raise ValueError(f"planner option slsqp must be one of {', '.join(SLSQP_BACKENDS)}; "
+                         f"got {opts['slsqp']!r}")
     return opts
 
 

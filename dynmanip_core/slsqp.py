@@ -1,19 +1,26 @@
-"""SLSQP for the planner: scipy's compiled SLSQP iteration driven directly.
+"""SLSQP for the planner: Kraft's SLSQP iteration, compiled, driven directly.
 
-``minimize_slsqp`` runs the SQP iteration of scipy's ``minimize(method="SLSQP")`` (Kraft's
-SLSQP as scipy >= 1.16 compiles it, ``scipy.optimize._slsqplib``) with the driver loop of
-``scipy.optimize._slsqp_py._minimize_slsqp`` (BSD-3-Clause, Copyright (c) 2001-2002
-Enthought, Inc. and 2003-2024 SciPy Developers) cut down to the planner's case: an
+``minimize_slsqp`` runs the SQP iteration of scipy's ``minimize(method="SLSQP")`` with the
+driver loop of ``scipy.optimize._slsqp_py._minimize_slsqp`` (BSD-3-Clause, Copyright (c)
+2001-2002 Enthought, Inc. and 2003-2024 SciPy Developers) cut down to the planner's case: an
 objective with its gradient, equality and inequality constraints with their Jacobians, one
-callable of each kind, finite bounds.  It hands the compiled routine the same arrays at the
-same points in the same order, so its iterates are scipy's bit for bit (test_slsqp.py
-compares the two on problems with known answers and on starts of the shipped tasks).  What
-it drops is the general routine's per-call work: the argument standardisation, the
-callback's signature inspection, the scalar-function wrapper, the constraint dictionaries.
+callable of each kind, bounds.  It drops the general routine's per-call work: the argument
+standardisation, the callback's signature inspection, the scalar-function wrapper, the
+constraint dictionaries.
 
-The compiled routine is a private scipy interface.  Where it is not there, or was built
-for another calling convention (checked once, on a small problem with a known answer), the
-planner uses ``scipy.optimize.minimize`` itself, which gives the same answers more slowly.
+Three backends make the iteration itself (planner option ``slsqp``):
+
+* ``"scipy"`` (the default): scipy's compiled routine (``scipy.optimize._slsqplib``,
+  private) handed the same arrays in the same order as ``minimize`` hands it, so the
+  iterates are ``minimize``'s bit for bit.  Checked once per process on a small problem with
+  a known answer; where the routine is missing or differs, ``minimize`` itself is used;
+* ``"numba"``: :mod:`dynmanip_core._slsqp_numba`, scipy's C routine written again in numba
+  with its LAPACK calls as loops.  scipy's QP subproblems spend most of their time in
+  per-column LAPACK calls; this one solves them several times faster.  Same algorithm,
+  other rounding: where the QPs are well-conditioned its iterates are scipy's to rounding;
+  where they are not (an inconsistent linearisation, a nearly singular BFGS matrix) the two
+  part, and a task's plan can differ (docs/design-notes.md, "Two SLSQPs");
+* ``"minimize"``: ``scipy.optimize.minimize`` itself.
 """
 from __future__ import annotations
 
@@ -21,6 +28,10 @@ import functools
 
 import numpy as np
 from scipy.optimize import OptimizeResult, minimize
+
+from .compiled import kernels
+
+BACKENDS = ("scipy", "numba", "minimize")
 
 EXIT_MODES = {-1: "Gradient evaluation required (g & a)",
               0: "Optimization terminated successfully",
@@ -44,6 +55,7 @@ def _compiled():
 
 
 def _driven(slsqp, fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback):
+    """The driver loop; ``slsqp`` is scipy's compiled routine or None for the numba one."""
     x = np.clip(np.array(x0, dtype=float).reshape(-1), lb, ub)
     meq = len(np.atleast_1d(eq[0](x))) if eq is not None else 0
     mieq = len(np.atleast_1d(ineq[0](x))) if ineq is not None else 0
@@ -62,7 +74,7 @@ def _driven(slsqp, fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback):
         size += 2 * n * (n + 1)
     buffer = np.zeros(max(size, 1), dtype=np.float64)
     fx = fun(np.copy(x))
-    g = np.atleast_1d(grad(np.copy(x)))
+    g = np.ascontiguousarray(np.atleast_1d(grad(np.copy(x))), dtype=float)
     mult = np.zeros([max(1, m + 2 * n + 2)], dtype=np.float64)
     C = np.zeros([max(1, m), n], dtype=np.float64, order="F")
     d = np.zeros([max(1, m)], dtype=np.float64)
@@ -82,15 +94,24 @@ def _driven(slsqp, fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback):
     if m:
         normals()
         values()
+    if slsqp is None:
+        kernel = kernels("_slsqp_numba")
+        fs = np.array([state[k] for k in kernel.F_NAMES], dtype=float)
+        ist = np.array([state[k] for k in kernel.I_NAMES], dtype=np.int64)
+        i_mode, i_iter = kernel.MODE, kernel.ITER
     iter_prev = 0
     while True:
-        slsqp(state, fx, g, C, d, x, mult, xl, xu, buffer, indices)
+        if slsqp is None:
+            kernel.slsqp(fs, ist, float(fx), g, C, d, x, mult, xl, xu, buffer)
+            state["mode"], state["iter"] = int(ist[i_mode]), int(ist[i_iter])
+        else:
+            slsqp(state, fx, g, C, d, x, mult, xl, xu, buffer, indices)
         if state["mode"] == 1:  # values wanted at the new x (the line search)
             fx = fun(np.copy(x))
             if m:
                 values()
         if state["mode"] == -1:  # gradients wanted: a new iterate
-            g = np.atleast_1d(grad(np.copy(x)))
+            g = np.ascontiguousarray(np.atleast_1d(grad(np.copy(x))), dtype=float)
             if m:
                 normals()
         if state["iter"] > iter_prev and callback is not None:
@@ -118,22 +139,24 @@ def _scipy(fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback):
 
 
 def minimize_slsqp(fun, grad, x0, lb, ub, eq=None, ineq=None, maxiter=100, ftol=1e-6,
-                   callback=None, driven: bool | None = None) -> OptimizeResult:
-    """Minimise fun(x) subject to eq[0](x) = 0, ineq[0](x) >= 0 and lb <= x <= ub (finite)
-    from x0, as ``scipy.optimize.minimize(fun, x0, jac=grad, method="SLSQP", bounds,
-    constraints, callback, options={"maxiter", "ftol"})`` does.  ``eq`` and ``ineq`` are
-    (values, Jacobian) pairs of callables or None; ``callback(x)`` after each iteration
-    may raise StopIteration to end the run.  Result fields x, fun, jac, nit, status,
-    message, success.  ``driven`` None: the direct driver where it works (module
-    docstring), else ``minimize``; True or False forces one."""
+                   callback=None, backend: str = "scipy") -> OptimizeResult:
+    """Minimise fun(x) subject to eq[0](x) = 0, ineq[0](x) >= 0 and lb <= x <= ub from x0,
+    as ``scipy.optimize.minimize(fun, x0, jac=grad, method="SLSQP", bounds, constraints,
+    callback, options={"maxiter", "ftol"})`` does.  ``eq`` and ``ineq`` are (values,
+    Jacobian) pairs of callables or None; a bound may be infinite (none); ``callback(x)``
+    after each iteration may raise StopIteration to end the run.  Result fields x, fun,
+    jac, nit, status, message, success.  ``backend``: one of ``BACKENDS`` (module
+    docstring)."""
     lb = np.asarray(lb, dtype=float)
     ub = np.asarray(ub, dtype=float)
-    if driven is None:
-        driven = _driver_works()
-    if driven:
+    if backend == "numba":
+        return _driven(None, fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback)
+    if backend == "scipy" and _driver_works():
         return _driven(_compiled(), fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol,
                        callback)
-    return _scipy(fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback)
+    if backend in ("scipy", "minimize"):
+        return _scipy(fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback)
+    raise ValueError(f"unknown SLSQP backend {backend!r}; known: {', '.join(BACKENDS)}")
 
 
 @functools.cache
@@ -158,3 +181,15 @@ def _driver_works() -> bool:
     ref = _scipy(*args)
     return bool(got.x.tobytes() == ref.x.tobytes() and got.nit == ref.nit
                 and got.status == ref.status)
+
+
+
+def warm_up_numba():
+    """Load the numba SLSQP (compiled once per install into ``__pycache__``, then loaded in
+    about 0.3 s) by solving the small problem of :func:`_driver_works` with it."""
+    minimize_slsqp(lambda x: (x[0] - 1) ** 2 + (x[1] - 2.5) ** 2,
+                   lambda x: np.array([2 * (x[0] - 1), 2 * (x[1] - 2.5)]),
+                   np.array([2.0, 0.0]), np.zeros(2), np.full(2, 4.0),
+                   (lambda x: np.array([x[0] + x[1] - 3.0]), lambda x: np.array([[1.0, 1.0]])),
+                   (lambda x: np.array([x[0] - 2 * x[1] + 2]),
+                    lambda x: np.array([[1.0, -2.0]])), 100, 1e-10, backend="numba")

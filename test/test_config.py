@@ -185,7 +185,8 @@ def test_full_task_schema_maps_onto_the_model(tmp_path):
         "limits": {"theta": [-1.5, 1.5], "theta_end": [-1.0, 1.0],
                    "durations": {"flight": [0.1, 0.8], "g1": [0.2, 1.0], "roll": [0.1, 0.5]}},
         "end_at_rest": False,
-        "planner": {"roll_min_rate": 1, "roll_exact_onset": True, "roll_substeps": 8},
+        "planner": {"roll_min_rate": 1, "roll_exact_onset": True, "roll_substeps": 8,
+                    "slsqp": "numba"},
         "obstacles": [{"name": "table", "start": [0.2, -0.3], "end": [0.6, -0.3]},
                       {"name": "shelf", "start": [0.2, 0.3], "end": [0.4, 0.3],
                        "thickness": 0.03}],
@@ -220,7 +221,7 @@ def test_full_task_schema_maps_onto_the_model(tmp_path):
     assert shelf.thickness == 0.03
     # planner options, by name, each of its default's type
     assert toss.planner == (("roll_exact_onset", True), ("roll_min_rate", 1.0),
-                            ("roll_substeps", 8))
+                            ("roll_substeps", 8), ("slsqp", "numba"))
     assert isinstance(toss.planner[1][1], float)
     assert lib.tasks["lob"].planner == ()
     assert lib.tasks["lob"].goal == StateGoal(values=(("x", 0.5), ("dphi", 0.0)))
@@ -429,6 +430,10 @@ BAD = [
      "tasks.carry.planner.roll_exact_onset", r"expected true or false, got str 'yes'"),
     ("planner-option-negative", "tasks", put(CARRY + ".planner", {"roll_min_rate": -1.0}),
      "tasks.carry.planner.roll_min_rate", r"must not be negative, got -1\.0"),
+    ("planner-slsqp-unknown", "tasks", put(CARRY + ".planner", {"slsqp": "fortran"}),
+     "tasks.carry.planner.slsqp", r"unknown SLSQP backend 'fortran' \(known: .*numba"),
+    ("planner-slsqp-not-text", "tasks", put(CARRY + ".planner", {"slsqp": 1}),
+     "tasks.carry.planner.slsqp", r"expected a string, got int"),
     ("planner-stall-zero", "tasks", put(CARRY + ".planner", {"stall_iterations": 0}),
      "tasks.carry.planner.stall_iterations", r"must be at least 1, got 0"),
     ("planner-retry-negative", "tasks", put(CARRY + ".planner", {"retry_batches": -1}),

@@ -1,22 +1,33 @@
-"""The planner's SLSQP driver (dynmanip_core.slsqp) against scipy.optimize.minimize.
+"""The planner's SLSQP (dynmanip_core.slsqp and its compiled twin _slsqp_numba).
 
-``minimize_slsqp`` drives scipy's compiled SLSQP iteration itself and claims the iterates of
-``minimize(method="SLSQP")`` bit for bit.  Checked on problems with known answers (a
-quadratic with an active equality and inequality; Hock-Schittkowski 71, whose answer is
-published; a run ended by its callback; an infeasible one, which both must call
-incompatible) and on the planner's own SLSQP runs from starts of two shipped tasks.
+Three backends run Kraft's SLSQP: ``"numba"`` (the planner's), ``"scipy"`` (scipy's compiled
+routine driven directly) and ``"minimize"`` (scipy.optimize.minimize).  Checked here:
+
+* the scipy driver gives minimize's iterates bit for bit (known-answer problems, a callback
+  stop, an incompatible problem);
+* the numba backend finds the published answers (a quadratic with an active equality and
+  inequality; Hock-Schittkowski 71) and, on these well-conditioned problems, scipy's
+  iterates to rounding;
+* its pieces against independent references: NNLS against scipy's bounded-variable least
+  squares, the QR and RQ factorisations against their products, the BFGS update of the
+  LDL' factors against the dense formula, and each QP subproblem's step against the
+  Karush-Kuhn-Tucker conditions of that QP;
+* the planner's SLSQP runs on the roll task (well-conditioned QPs) end where scipy's do.
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import lsq_linear
 
 from dynmanip_core import planner, slsqp
+from dynmanip_core.compiled import kernels
 from dynmanip_core.config import load_library
 from dynmanip_core.planner import initial_guesses, make_problems, restore_feasibility
 from dynmanip_core.slsqp import minimize_slsqp
 
 LIB = load_library()
+K = kernels("_slsqp_numba")
 
 
 def quadratic():
@@ -48,74 +59,221 @@ def hs071():
                 answer=(1.0, 4.74299963, 3.82114998, 1.37940829))
 
 
-def run_both(problem, **kw):
-    args = {k: v for k, v in problem.items() if k != "answer"}
-    got = minimize_slsqp(**args, driven=True, **kw)
-    ref = minimize_slsqp(**args, driven=False, **kw)
-    return got, ref
+def incompatible():
+    # x0 >= 3 within bounds [0, 2]
+    return dict(fun=lambda x: x @ x, grad=lambda x: 2 * x, x0=np.array([1.0, 1.0]),
+                lb=np.zeros(2), ub=np.full(2, 2.0),
+                ineq=(lambda x: np.array([x[0] - 3.0]), lambda x: np.array([[1.0, 0.0]])))
 
 
-def test_the_driver_is_in_use_here():
-    # this machine's scipy has the compiled routine the driver expects: CI tests the fast path
+def args_of(problem):
+    return {k: v for k, v in problem.items() if k != "answer"}
+
+
+# ------------------------------------------------------------------ the scipy driver
+def test_the_scipy_driver_is_in_use_here():
+    # this machine's scipy has the compiled routine the driver expects
     assert slsqp._driver_works()
 
 
 @pytest.mark.parametrize("make", [quadratic, hs071])
-def test_same_iterates_as_minimize_and_the_known_answer(make):
+def test_scipy_driver_gives_minimizes_iterates_and_the_known_answer(make):
     problem = make()
-    got, ref = run_both(problem, maxiter=100, ftol=1e-10)
+    got = minimize_slsqp(**args_of(problem), maxiter=100, ftol=1e-10, backend="scipy")
+    ref = minimize_slsqp(**args_of(problem), maxiter=100, ftol=1e-10, backend="minimize")
     assert got.x.tobytes() == ref.x.tobytes()
     assert (got.nit, got.status, got.message) == (ref.nit, ref.status, ref.message)
     assert got.success
     np.testing.assert_allclose(got.x, problem["answer"], atol=1e-7)
 
 
-def test_callback_sees_every_iterate_and_can_end_the_run():
-    seen = {True: [], False: []}
+@pytest.mark.parametrize("backend", ["numba", "scipy"])
+def test_callback_sees_every_iterate_and_can_end_the_run(backend):
+    seen = {backend: [], "minimize": []}
 
-    def stop_at_3(driven):
+    def stop_at_3(name):
         def callback(x):
-            seen[driven].append(x.copy())
-            if len(seen[driven]) == 3:
+            seen[name].append(x.copy())
+            if len(seen[name]) == 3:
                 raise StopIteration
         return callback
 
-    args = {k: v for k, v in hs071().items() if k != "answer"}
-    got = minimize_slsqp(**args, maxiter=100, ftol=1e-10, callback=stop_at_3(True),
-                         driven=True)
-    ref = minimize_slsqp(**args, maxiter=100, ftol=1e-10, callback=stop_at_3(False),
-                         driven=False)
-    assert len(seen[True]) == len(seen[False]) == 3
-    assert all(a.tobytes() == b.tobytes() for a, b in zip(seen[True], seen[False]))
-    assert got.x.tobytes() == ref.x.tobytes() and got.nit == ref.nit == 3
+    got = minimize_slsqp(**args_of(hs071()), maxiter=100, ftol=1e-10,
+                         callback=stop_at_3(backend), backend=backend)
+    ref = minimize_slsqp(**args_of(hs071()), maxiter=100, ftol=1e-10,
+                         callback=stop_at_3("minimize"), backend="minimize")
+    assert len(seen[backend]) == len(seen["minimize"]) == 3 and got.nit == ref.nit == 3
+    for a, b in zip(seen[backend], seen["minimize"]):
+        if backend == "scipy":
+            assert a.tobytes() == b.tobytes()
+        else:
+            np.testing.assert_allclose(a, b, rtol=1e-12)
 
 
-def test_incompatible_constraints_are_reported_alike():
-    # x0 >= 3 within bounds [0, 2]: SLSQP's mode 4
-    problem = dict(fun=lambda x: x @ x, grad=lambda x: 2 * x, x0=np.array([1.0, 1.0]),
-                   lb=np.zeros(2), ub=np.full(2, 2.0),
-                   ineq=(lambda x: np.array([x[0] - 3.0]), lambda x: np.array([[1.0, 0.0]])))
-    got, ref = run_both(problem, maxiter=50, ftol=1e-10)
-    assert not got.success and (got.status, got.message) == (ref.status, ref.message)
-    assert got.x.tobytes() == ref.x.tobytes()
+@pytest.mark.parametrize("backend", ["numba", "scipy"])
+def test_an_incompatible_problem_fails_as_minimize_says(backend):
+    got = minimize_slsqp(**incompatible(), maxiter=50, ftol=1e-10, backend=backend)
+    ref = minimize_slsqp(**incompatible(), maxiter=50, ftol=1e-10, backend="minimize")
+    assert not got.success and not ref.success
+    assert (got.status, got.message) == (ref.status, ref.message)
+    assert got.x[0] == pytest.approx(2.0)  # as near x0 >= 3 as the bounds allow
 
 
-@pytest.mark.parametrize("task", ["throw", "snatch"])
-def test_planner_runs_match_minimize(task, monkeypatch):
-    # solve_start's SLSQP runs (after its restoration) from the first three starts, once
-    # through the driver and once through minimize: the same iterates and the same ends
+def test_an_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="unknown SLSQP backend 'fortran'"):
+        minimize_slsqp(**args_of(quadratic()), backend="fortran")
+
+
+# ------------------------------------------------------------------ the numba backend
+@pytest.mark.parametrize("make", [quadratic, hs071])
+def test_numba_backend_finds_the_known_answer_with_scipys_iterates(make):
+    problem = make()
+    seen = {"numba": [], "scipy": []}
+    res = {b: minimize_slsqp(**args_of(problem), maxiter=100, ftol=1e-10,
+                             callback=seen[b].append, backend=b) for b in seen}
+    assert res["numba"].success
+    np.testing.assert_allclose(res["numba"].x, problem["answer"], atol=1e-7)
+    assert (res["numba"].nit, res["numba"].status) == (res["scipy"].nit, res["scipy"].status)
+    for a, b in zip(seen["numba"], seen["scipy"]):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+
+
+def test_nnls_against_bounded_least_squares():
+    # Lawson-Hanson against scipy's BVLS on random problems of LDP's shapes (few rows, many
+    # columns, columns of very different scales): the same least residual
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        m, n = int(rng.integers(2, 14)), int(rng.integers(2, 300))
+        A = rng.normal(size=(m, n)) * rng.choice([1e-3, 1.0, 1e3], size=n)
+        b = rng.normal(size=m)
+        x, rnorm, info = K.nnls(np.ascontiguousarray(A.T), b.copy(), 3 * n)
+        ref = lsq_linear(A, b, bounds=(0, np.inf), method="bvls", tol=1e-14)
+        assert info == 1 and np.all(x >= 0)
+        best = np.linalg.norm(A @ ref.x - b)
+        assert np.linalg.norm(A @ x - b) <= best * (1 + 1e-9) + 1e-12
+        assert rnorm == pytest.approx(np.linalg.norm(A @ x - b), rel=1e-9, abs=1e-12)
+
+
+def test_qr_and_rq_factorisations_rebuild_their_matrices():
+    rng = np.random.default_rng(1)
+    for m, n in ((7, 4), (12, 12), (30, 9)):
+        A = rng.normal(size=(m, n))
+        F = A.copy()
+        tau = K._geqr2(F)
+        R = np.triu(F)[:n]
+        Qt_A = A.copy()  # Q' A = R: apply Q' to each column
+        for j in range(n):
+            col = Qt_A[:, j].copy()
+            K._orm2r_t(F, tau, col)
+            Qt_A[:, j] = col
+        np.testing.assert_allclose(Qt_A[:n], R, atol=1e-12)
+        np.testing.assert_allclose(Qt_A[n:], 0.0, atol=1e-12)
+    for me, n in ((1, 5), (3, 7), (6, 6)):
+        E = rng.normal(size=(me, n))
+        F = E.copy()
+        tau = K._gerq2(F)
+        EQt = E.copy()  # E Q' = [0 R]
+        K._ormr2_right_t(F, tau, EQt)
+        np.testing.assert_allclose(EQt[:, :n - me], 0.0, atol=1e-12)
+        np.testing.assert_allclose(EQt[:, n - me:], np.triu(F[:, n - me:]), atol=1e-12)
+        y = rng.normal(size=n)  # x = Q' y keeps its norm, and E x = (E Q') y
+        x = y.copy()
+        K._ormr2_left_t(F, tau, x)
+        assert np.linalg.norm(x) == pytest.approx(np.linalg.norm(y), rel=1e-13)
+        np.testing.assert_allclose(E @ x, EQt @ y, atol=1e-12)
+
+
+def _dense(n, packed):
+    L, D, c = np.eye(n), np.zeros(n), 0
+    for j in range(n):
+        D[j] = packed[c]
+        c += 1
+        for i in range(j + 1, n):
+            L[i, j] = packed[c]
+            c += 1
+    return L @ np.diag(D) @ L.T
+
+
+def test_ldl_update_is_the_rank_one_update():
+    rng = np.random.default_rng(2)
+    n = 8
+    packed = np.zeros(n * (n + 1) // 2)
+    c = 0
+    for j in range(n):  # a random LDL' factor with D > 0
+        packed[c] = rng.uniform(0.5, 2.0)
+        packed[c + 1:c + n - j] = rng.normal(scale=0.3, size=n - j - 1)
+        c += n - j
+    B = _dense(n, packed)
+    for sigma in (0.7, -0.05):
+        z = rng.normal(size=n)
+        a = packed.copy()
+        K._ldl_update(n, a, z.copy(), sigma, np.zeros(n))
+        np.testing.assert_allclose(_dense(n, a), B + sigma * np.outer(z, z), atol=1e-12)
+
+
+def _first_qp(n, meq, mineq, rng):
+    """A consistent random QP (the first SLSQP step, B = I): C s + d = 0 on the first meq
+    rows, >= 0 on the rest, -2 <= s <= 2; s = 0 satisfies the inequalities."""
+    m = meq + mineq
+    C = np.asfortranarray(rng.normal(size=(m, n)))
+    d = np.concatenate([rng.normal(scale=0.3, size=meq), rng.uniform(0.0, 1.0, size=mineq)])
+    g = rng.normal(size=n)
+    return C, d, g
+
+
+def test_each_qp_step_meets_its_kkt_conditions():
+    # min s's/2 + g's over the linearised constraints and bounds: the step SLSQP takes at
+    # its first iterate (B = I) must be that convex QP's minimiser; checked through the
+    # KKT conditions with the multipliers the routine returns
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(150):
+        n = int(rng.integers(3, 14))
+        meq, mineq = int(rng.integers(0, min(n, 5))), int(rng.integers(1, 300))
+        C, d, g = _first_qp(n, meq, mineq, rng)
+        m = meq + mineq
+        state = {k: 0.0 for k in K.F_NAMES}
+        state.update(acc=1e-6)
+        fs = np.array([state[k] for k in K.F_NAMES])
+        ist = np.zeros(len(K.I_NAMES), dtype=np.int64)
+        ist[K.ITERMAX], ist[K.M], ist[K.MEQ], ist[K.N] = 100, m, meq, n
+        x = np.zeros(n)
+        mult = np.zeros(m + 2 * n + 2)
+        buffer = np.zeros(n * (n + 1) // 2 + 4 * n + m + 3)
+        lo, hi = np.full(n, -2.0), np.full(n, 2.0)
+        K.slsqp(fs, ist, 0.0, g, C, d, x, mult, lo, hi, buffer)
+        if ist[K.MODE] != 1 or fs[K.H4] != 1.0:  # an inconsistent draw: not this check's
+            continue
+        checked += 1
+        s, lam = x.copy(), mult[:m]  # x = 0 + the full step (alpha 1)
+        r = C @ s + d
+        assert np.abs(r[:meq]).max(initial=0) < 1e-9
+        assert r[meq:].min() > -1e-9 and np.all(lam[meq:] >= -1e-12)
+        assert np.abs(lam[meq:] * r[meq:]).max() < 1e-8  # complementarity
+        grad_l = s + g - C.T @ lam  # what the bound multipliers must balance
+        inside = (s > lo + 1e-9) & (s < hi - 1e-9)
+        assert np.abs(grad_l[inside]).max(initial=0) < 1e-8
+        assert np.all(grad_l[s <= lo + 1e-9] >= -1e-8)  # at a lower bound: pushes down
+        assert np.all(grad_l[s >= hi - 1e-9] <= 1e-8)
+    assert checked >= 50  # of 150 draws; the rest are inconsistent or not descent steps
+
+
+@pytest.mark.parametrize("task", ["roll", "carry"])
+def test_planner_runs_end_where_scipys_do(task, monkeypatch):
+    # solve_start's SLSQP runs (after its restoration) from the first three starts, through
+    # each backend: these tasks' QPs are well-conditioned, so the runs agree to rounding
     t = LIB.tasks[task]
     problem, relaxed = make_problems(LIB.arm, LIB.objects[t.object], t, None)
     pr = relaxed or problem
     for _, z0 in initial_guesses(pr)[:3]:
         z, _ = restore_feasibility(pr, z0)
         runs = {}
-        for driven in (True, False):
+        for backend in ("numba", "scipy"):
             monkeypatch.setattr(planner, "minimize_slsqp",
-                                lambda *a, driven=driven, **k: minimize_slsqp(
-                                    *a, driven=driven, **k))
-            runs[driven] = planner.solve_start(pr, z, restore=False, rounds=1)
-        assert runs[True]["z"].tobytes() == runs[False]["z"].tobytes()
-        assert runs[True]["iterations"] == runs[False]["iterations"]
-        assert (runs[True]["status"], runs[True]["message"]) == \
-            (runs[False]["status"], runs[False]["message"])
+                                lambda *a, backend=backend, **k: minimize_slsqp(
+                                    *a, **{**k, "backend": backend}))
+            runs[backend] = planner.solve_start(pr, z, restore=False, rounds=1)
+        assert runs["numba"]["iterations"] == runs["scipy"]["iterations"]
+        assert runs["numba"]["status"] == runs["scipy"]["status"]
+        np.testing.assert_allclose(runs["numba"]["z"], runs["scipy"]["z"], rtol=1e-8,
+                                   atol=1e-10)

@@ -53,8 +53,9 @@ ensure_venv() {
         # numba compiles the planner's kernels once and caches them in dynmanip_core's
         # __pycache__: do it here, not in the first plan (a source change recompiles the
         # kernels it touches at their first use)
-        echo "dynmanip: compiling the planner's kernels (numba, once per install: about 40 s)" >&2
-        "${dynmanip_venv}/bin/python" -c 'from dynmanip_core.planner import warm_up; warm_up()'
+        echo "dynmanip: compiling the planner's kernels (numba, once per install: about 80 s)" >&2
+        "${dynmanip_venv}/bin/python" -c 'from dynmanip_core.planner import warm_up; warm_up()
+from dynmanip_core.slsqp import warm_up_numba; warm_up_numba()'
         echo "${stamp}" >"${dynmanip_venv}/.dynmanip-stamp"
     fi
 
