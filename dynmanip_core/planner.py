@@ -220,12 +220,20 @@ def nlp_violation(problem: ManipulationProblem, z) -> float:
     return float(max(np.max(np.abs(e), initial=0.0), np.max(-g, initial=0.0)))
 
 
+REPEAT_TOL = 1e-5  # of each variable's range: a round whose restoration ends this near the
+#                   previous round's, and no nearer the feasible set, would repeat that round
+#                   (SLSQP from the same point takes the same path): the start ends there
+
+
 def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = True,
                 rounds: int | None = None, feasible_tol: float = FEASIBLE_TOL):
     """One start: feasibility restoration, then SLSQP; if SLSQP stops at an infeasible
     point, restore from there and run it again (``rounds`` times at most; None: planner
     option ``restore_rounds``).  Each restoration evaluates the residuals at most planner
-    option ``restore_max_nfev`` times.
+    option ``restore_max_nfev`` times.  Without a feasible iterate in hand, a round whose
+    restoration ends where the previous round's did (within ``REPEAT_TOL`` of each
+    variable's range) with a violation less than ``stall_violation`` (relative) lower ends
+    the start: its SLSQP run would repeat the last one.
 
     SLSQP's iterates are watched: the best one that satisfies every NLP constraint (within
     ``feasible_tol``) is kept, as CFSQP keeps feasible iterates, so a run that wanders off
@@ -282,12 +290,23 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
 
     z = z0
     iterations = 0
+    span = np.where(hi > lo, hi - lo, 1.0)
+    restored = None  # where the previous round's restoration ended, and its violation
     for _ in range(opts["restore_rounds"] if rounds is None else rounds):
         if restore:
             z, _ = restore_feasibility(problem, z, max_nfev=opts["restore_max_nfev"],
                                        tol=opts["restore_tol"],
                                        stall=opts["restore_stall_iterations"],
                                        stall_fraction=opts["stall_violation"])
+            v = nlp_violation(problem, z)
+            if (best["z"] is None and restored is not None and v > feasible_tol
+                    and v > (1.0 - stall_v) * restored[1]
+                    and np.max(np.abs(z - restored[0]) / span) < REPEAT_TOL):
+                status, message = 10, ("Stalled: the restoration returned to where the "
+                                       "previous round's SLSQP began; the round would "
+                                       "repeat it")
+                break
+            restored = (z, v)
         run.clear()
         watch(z)
         stalled = None

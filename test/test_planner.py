@@ -1087,3 +1087,25 @@ def test_snatch_linearisations_are_consistent():
                 np.zeros(m + 2 * n + 2), lo.copy(), hi.copy(), np.zeros(size),
                 np.zeros(m + 2 * n + 2, dtype=np.int32))
         assert state["mode"] == 1 and state["h4"] == 1.0, state
+
+
+def test_a_round_that_would_repeat_the_last_ends_the_start(monkeypatch):
+    """demo_roll's third start sits at an infeasible stationary point of the restoration
+    after its first round: the second round's restoration ends where the first's did, and
+    its SLSQP would only repeat the first's.  The start ends there (status 10), where it
+    would have ended after all four rounds, with fewer evaluations."""
+    import dynmanip_core.planner as planner_module
+    problem = build("demo_roll")  # its planner options: 4 rounds
+    assert problem.opts["restore_rounds"] == 4
+    z0 = initial_guesses(problem)[2][1]
+    ev0 = problem.n_evaluations
+    short = solve_start(problem, z0)
+    n_short = problem.n_evaluations - ev0
+    assert short["status"] == 10 and short["message"].startswith(
+        "Stalled: the restoration returned to where the previous round's SLSQP began")
+    monkeypatch.setattr(planner_module, "REPEAT_TOL", 0.0)  # the rule off: all 4 rounds
+    ev0 = problem.n_evaluations
+    full = solve_start(problem, z0)
+    assert problem.n_evaluations - ev0 > n_short
+    assert full["nlp_violation"] == pytest.approx(short["nlp_violation"], rel=1e-6)
+    assert full["nlp_violation"] > 0.1  # infeasible either way
