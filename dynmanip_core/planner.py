@@ -226,14 +226,17 @@ REPEAT_TOL = 1e-5  # of each variable's range: a round whose restoration ends th
 
 
 def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = True,
-                rounds: int | None = None, feasible_tol: float = FEASIBLE_TOL):
+                rounds: int | None = None, feasible_tol: float = FEASIBLE_TOL,
+                give_up=None):
     """One start: feasibility restoration, then SLSQP; if SLSQP stops at an infeasible
     point, restore from there and run it again (``rounds`` times at most; None: planner
     option ``restore_rounds``).  Each restoration evaluates the residuals at most planner
     option ``restore_max_nfev`` times.  Without a feasible iterate in hand, a round whose
     restoration ends where the previous round's did (within ``REPEAT_TOL`` of each
     variable's range) with a violation less than ``stall_violation`` (relative) lower ends
-    the start: its SLSQP run would repeat the last one.
+    the start: its SLSQP run would repeat the last one.  ``give_up(z)``, if given, is asked
+    after each SLSQP run that ends infeasible with no feasible iterate in hand: True ends
+    the start there.
 
     SLSQP's iterates are watched: the best one that satisfies every NLP constraint (within
     ``feasible_tol``) is kept, as CFSQP keeps feasible iterates, so a run that wanders off
@@ -332,6 +335,8 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
         if stalled is not None and best["z"] is not None:
             break  # a feasible point in hand and no progress on it
         if keep(z) <= feasible_tol:
+            break
+        if best["z"] is None and give_up is not None and give_up(z):
             break
     if best["z"] is not None:
         z = best["z"]
@@ -447,9 +452,13 @@ def run_start(problem: ManipulationProblem, relaxed, i: int, kind: str, z0) -> d
 
     A first stage that ends infeasible with mu at its upper bound ends the start there: the
     whole problem has every row of the relaxed one, and the relaxed one could not be met even
-    with the most friction allowed (its status then says so)."""
+    with the most friction allowed (its status then says so).  The first stage ends so after
+    whichever of its rounds leaves it there (docs/design-notes.md, "Robust SQP")."""
     if relaxed is not None:
-        stage = solve_start(relaxed, z0)
+        def at_mu_max(z):
+            return relaxed.mu_free and \
+                float(relaxed.unpack(z)[2]) >= relaxed.task.mu_max * (1.0 - 1e-9)
+        stage = solve_start(relaxed, z0, give_up=at_mu_max)
         mu = float(relaxed.unpack(stage["z"])[2])
         if (relaxed.mu_free and stage["nlp_violation"] > FEASIBLE_TOL
                 and mu >= relaxed.task.mu_max * (1.0 - 1e-9)):

@@ -32,8 +32,9 @@ import pytest
 
 from dynmanip_core.config import load_library
 from dynmanip_core.plan import SCHEMA, Plan, plain
-from dynmanip_core.planner import (apply_overrides, initial_guesses, nlp_violation, plan,
-                                   restore_feasibility, solve_start, verify_plan)
+from dynmanip_core.planner import (apply_overrides, initial_guesses, make_problems,
+                                   nlp_violation, plan, restore_feasibility, run_start,
+                                   solve_start, verify_plan)
 from dynmanip_core.problem import PLANNER_DEFAULTS, ManipulationProblem, check_options
 from dynmanip_core.recheck import recheck
 
@@ -834,7 +835,7 @@ def test_a_first_stage_stuck_at_mu_max_ends_its_start():
     assert run["status"] == 11 and "at mu_max 3" in run["message"]
     assert run["mu"] == pytest.approx(task.mu_max) and not run["feasible"]
     assert run["nlp_violation"] > 1e-6
-    stage = solve_start(relaxed, z0)
+    stage = solve_start(relaxed, z0, rounds=1)  # its first round left it at mu_max
     assert run["iterations"] == stage["iterations"]
     assert np.array_equal(run["z"], stage["z"])
 
@@ -1109,3 +1110,22 @@ def test_a_round_that_would_repeat_the_last_ends_the_start(monkeypatch):
     assert problem.n_evaluations - ev0 > n_short
     assert full["nlp_violation"] == pytest.approx(short["nlp_violation"], rel=1e-6)
     assert full["nlp_violation"] > 0.1  # infeasible either way
+
+
+def test_a_first_stage_at_mu_max_ends_after_the_round_that_put_it_there():
+    """The demo's rolling throw's first start: its first stage's first round ends
+    infeasible with mu at mu_max, and so does the second round, which run_start no longer
+    runs: the start ends after one round (status 11), where two left it."""
+    t = LIB.tasks["demo_rolling_throw"]
+    problem, relaxed = make_problems(LIB.arm, LIB.objects[t.object], t, None)
+    z0 = initial_guesses(relaxed)[0][1]
+    mu_max = relaxed.task.mu_max
+    ev0 = relaxed.n_evaluations
+    both = solve_start(relaxed, z0)  # every round
+    n_both = relaxed.n_evaluations - ev0
+    assert both["nlp_violation"] > 1e-3 and relaxed.unpack(both["z"])[2] == pytest.approx(mu_max)
+    ev0 = relaxed.n_evaluations + problem.n_evaluations
+    run = run_start(problem, relaxed, 0, "shaped", z0)
+    assert relaxed.n_evaluations + problem.n_evaluations - ev0 < n_both
+    assert run["status"] == 11 and "at mu_max" in run["message"] and not run["feasible"]
+    assert run["mu"] == pytest.approx(mu_max)
