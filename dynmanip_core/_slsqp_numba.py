@@ -60,6 +60,25 @@ def _nrm2(x):
 
 
 @numba.njit(cache=True)
+def _guarded_beta(x, alpha, xnorm, sign):
+    """A reflector's beta = sign |(alpha, x)| with the sign of alpha, and LAPACK's guard for
+    a tiny one: x and alpha scaled by 1 / SAFMIN until beta is not tiny (at most 20 times).
+    Returns (alpha, beta, xnorm) as scaled, and the number of scalings."""
+    beta = sign * math.copysign(math.hypot(alpha, xnorm), alpha)
+    knt = 0
+    if abs(beta) < SAFMIN:
+        big = 1.0 / SAFMIN
+        while abs(beta) < SAFMIN and knt < 20:
+            knt += 1
+            x *= big
+            beta *= big
+            alpha *= big
+        xnorm = _nrm2(x)
+        beta = sign * math.copysign(math.hypot(alpha, xnorm), alpha)
+    return alpha, beta, xnorm, knt
+
+
+@numba.njit(cache=True)
 def _larfg(v):
     """dlarfg: a reflector H = I - tau u u' with H v = (beta, 0, ..., 0), u[0] = 1.  v is
     overwritten by (beta, u[1:]); returns tau."""
@@ -70,18 +89,7 @@ def _larfg(v):
     xnorm = _nrm2(x)
     if xnorm == 0.0:
         return 0.0
-    alpha = v[0]
-    beta = -math.copysign(math.hypot(alpha, xnorm), alpha)
-    knt = 0
-    if abs(beta) < SAFMIN:
-        rsafmn = 1.0 / SAFMIN
-        while abs(beta) < SAFMIN and knt < 20:
-            knt += 1
-            x *= rsafmn
-            beta *= rsafmn
-            alpha *= rsafmn
-        xnorm = _nrm2(x)
-        beta = -math.copysign(math.hypot(alpha, xnorm), alpha)
+    alpha, beta, xnorm, knt = _guarded_beta(x, v[0], xnorm, -1.0)
     tau = (beta - alpha) / beta
     x *= 1.0 / (alpha - beta)
     for _ in range(knt):
@@ -105,17 +113,7 @@ def _larfgp(v):
         x[:] = 0.0
         v[0] = -alpha
         return 2.0
-    beta = math.copysign(math.hypot(alpha, xnorm), alpha)
-    knt = 0
-    if abs(beta) < SAFMIN:
-        bignum = 1.0 / SAFMIN
-        while abs(beta) < SAFMIN and knt < 20:
-            knt += 1
-            x *= bignum
-            beta *= bignum
-            alpha *= bignum
-        xnorm = _nrm2(x)
-        beta = math.copysign(math.hypot(alpha, xnorm), alpha)
+    alpha, beta, xnorm, knt = _guarded_beta(x, alpha, xnorm, 1.0)
     savealpha = alpha
     alpha = alpha + beta
     if beta < 0.0:

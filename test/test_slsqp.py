@@ -154,6 +154,24 @@ def test_nnls_against_bounded_least_squares():
         assert rnorm == pytest.approx(np.linalg.norm(A @ x - b), rel=1e-9, abs=1e-12)
 
 
+def test_reflectors_map_a_vector_onto_its_first_axis():
+    # H v = (beta, 0, ...) with H = I - tau u u', u = (1, v[1:] as returned); at 1e-300 the
+    # entries are below LAPACK's safe minimum and the routines' rescaling guard runs
+    rng = np.random.default_rng(4)
+    for scale in (1.0, 1e-300):
+        for reflector in (K._larfg, K._larfgp):
+            v0 = rng.normal(size=6) * scale
+            v = v0.copy()
+            tau = reflector(v)
+            u = np.concatenate([[1.0], v[1:]])
+            Hv = v0 - tau * u * (u @ v0)
+            np.testing.assert_allclose(Hv[1:] / scale, 0.0, atol=1e-12)
+            assert Hv[0] / scale == pytest.approx(v[0] / scale, rel=1e-12)
+            assert abs(v[0]) == pytest.approx(np.linalg.norm(v0 / scale) * scale, rel=1e-12)
+            if reflector is K._larfgp:
+                assert v[0] >= 0.0
+
+
 def test_qr_and_rq_factorisations_rebuild_their_matrices():
     rng = np.random.default_rng(1)
     for m, n in ((7, 4), (12, 12), (30, 9)):
