@@ -460,8 +460,7 @@ def run_start(problem: ManipulationProblem, relaxed, i: int, kind: str, z0) -> d
                 float(relaxed.unpack(z)[2]) >= relaxed.task.mu_max * (1.0 - 1e-9)
         stage = solve_start(relaxed, z0, give_up=at_mu_max)
         mu = float(relaxed.unpack(stage["z"])[2])
-        if (relaxed.mu_free and stage["nlp_violation"] > FEASIBLE_TOL
-                and mu >= relaxed.task.mu_max * (1.0 - 1e-9)):
+        if stage["nlp_violation"] > FEASIBLE_TOL and at_mu_max(stage["z"]):
             run = dict(stage, status=11,
                        message=f"the first stage (no touchdown rows) ended infeasible (by "
                                f"{stage['nlp_violation']:.3g}) at mu_max {mu:g}: the whole "
