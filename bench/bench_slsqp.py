@@ -21,7 +21,9 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
 import statistics
+import subprocess
 import time
 
 from bench_common import ROOT, log, write_section  # bench/, beside this script
@@ -58,6 +60,19 @@ class RoutineClock:
 
     def close(self):
         self._slsqp._compiled, self._numba.slsqp = self._restore
+
+
+def code_version() -> str:
+    """The commit the benchmark runs, marked when dynmanip_core or config differ from it."""
+    def git(*args):
+        try:
+            return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True,
+                                  text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+    commit = git("rev-parse", "--short", "HEAD") or "unknown"
+    return commit + (" with local changes" if git("status", "--porcelain", "--",
+                                                  "dynmanip_core", "config") else "")
 
 
 def plan_once(lib, task, backend, clock):
@@ -109,11 +124,15 @@ def main(argv=None):
     finally:
         clock.close()
     med = statistics.median
-    lines = [f"Measured {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC: "
-             f"medians of {args.repeat} plans per backend (alternating, one process, one "
-             f"start worker).  *routine*: the time inside the SLSQP routine (everything "
-             f"but the evaluations); *per call*: that over its calls (a QP subproblem "
-             f"where it asks for gradients, bookkeeping where it asks for values).", "",
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    lines = [f"Measured {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
+             f"code at {code_version()}, load average {load} at the end: medians of "
+             f"{args.repeat} plans per backend (alternating, one process, one start "
+             f"worker).  *routine*: the time inside the SLSQP routine (everything but the "
+             f"evaluations); *per call*: that over its calls (a QP subproblem where it asks "
+             f"for gradients, bookkeeping where it asks for values).  *mu*: the plan's, the "
+             f"same in every run of a backend (planning is deterministic); *same* where the "
+             f"backends agree to 1e-6.", "",
              "| task | whole plan, scipy / numba | ratio | routine, scipy / numba | ratio | "
              "per call, scipy / numba | mu, scipy / numba |", "|---|---|---|---|---|---|---|"]
     for row in rows:
@@ -124,6 +143,8 @@ def main(argv=None):
         cn = med(r["routine"] / max(r["calls"], 1) for r in n)
         ms, mn = s[0]["mu"], n[0]["mu"]
         same = "same" if abs(ms - mn) <= 1e-6 * max(abs(ms), 1.0) else "differ"
+        if len({repr(r["mu"]) for r in s}) > 1 or len({repr(r["mu"]) for r in n}) > 1:
+            same += "; varies between runs"
         lines.append(f"| {row['task']} | {ws:.2f} s / {wn:.2f} s | {ws / wn:.2f}x | "
                      f"{rs:.3f} s / {rn:.3f} s | {rs / max(rn, 1e-12):.1f}x | "
                      f"{cs * 1e3:.2f} ms / {cn * 1e3:.2f} ms | {ms:.4f} / {mn:.4f} ({same}) |")

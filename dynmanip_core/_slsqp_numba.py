@@ -41,6 +41,17 @@ EPSMACH = 2.220446049250313e-16
 SAFMIN = np.finfo(float).tiny / (np.finfo(float).eps / 2)  # dlamch('S') / dlamch('E')
 
 
+@numba.njit(cache=True)
+def _fmax(a, b):
+    """C's fmax: the larger of a and b, the other where one is NaN (Python's max keeps a
+    NaN first argument)."""
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a >= b else b
+
+
 # ------------------------------------------------------------------ LAPACK as loops
 @numba.njit(cache=True)
 def _nrm2(x):
@@ -568,8 +579,11 @@ def _lsi(A, b, G, h):
 
 @numba.njit(cache=True)
 def _lsei(A, b, E, f, G, h, x):
-    """min |A x - b| subject to E x = f and G x >= h (mg > 0); every array is overwritten.
-    Writes x; returns (mode, inequality multipliers, equality multipliers)."""
+    """min |A x - b| subject to E x = f and G x >= h; every array is overwritten.  Writes
+    x; returns (mode, inequality multipliers, equality multipliers).  Without inequality
+    rows (no constraint rows and no finite bound: mg = 0) the least squares goes through
+    :func:`_lsi`'s QR, where scipy uses dgelsy: the same answer for the full-rank A that
+    SLSQP's BFGS factor gives, and mode 5 rather than scipy's 7 for a rank-deficient one."""
     ma, n = A.shape
     me = E.shape[0]
     mg = G.shape[0]
@@ -679,7 +693,7 @@ def _lsq(m, meq, n, augment, aug_weight, Lf, gradx, C, d, xl, xu, x, y):
         for j in range(orign):
             G[i, j] = C[meq + i, j]
         if augment:
-            G[i, orign] = max(-d[meq + i], 0.0)
+            G[i, orign] = _fmax(-d[meq + i], 0.0)
     r = mineq
     for i in range(n):
         if not math.isnan(xl[i]):
@@ -764,10 +778,10 @@ _MODE0, _RESET_BFGS, _ITER_START, _LINE_SEARCH, _MODE1, _LABEL255, _MODEM1 = ran
 
 @numba.njit(cache=True)
 def _violation(d, meq, m):
-    """sum of max(-d_j, d_j) over the equalities and max(-d_j, 0) over the inequalities."""
+    """sum of fmax(-d_j, d_j) over the equalities and fmax(-d_j, 0) over the inequalities."""
     s = 0.0
     for j in range(m):
-        s += max(-d[j], d[j] if j < meq else 0.0)
+        s += _fmax(-d[j], d[j] if j < meq else 0.0)
     return s
 
 
@@ -867,9 +881,9 @@ def slsqp(fs, ist, funx, gradx, C, d, sol, mult, xl, xu, buffer):
             fs[H2] = 0.0
             for j in range(m):
                 fs[H3] = d[j] if j < meq else 0.0
-                fs[H2] = fs[H2] + max(-d[j], fs[H3])
+                fs[H2] = fs[H2] + _fmax(-d[j], fs[H3])
                 fs[H3] = abs(mult[j])
-                mu[j] = max(fs[H3], (mu[j] + fs[H3]) / 2.0)
+                mu[j] = _fmax(fs[H3], (mu[j] + fs[H3]) / 2.0)
                 fs[H1] = fs[H1] + fs[H3] * abs(d[j])
             ist[MODE] = 0
             if fs[H1] < fs[ACC] and fs[H2] < fs[ACC] and not badlin and funx == funx:
@@ -877,7 +891,7 @@ def slsqp(fs, ist, funx, gradx, C, d, sol, mult, xl, xu, buffer):
             fs[H1] = 0.0
             for j in range(m):
                 fs[H3] = d[j] if j < meq else 0.0
-                fs[H1] += mu[j] * max(-d[j], fs[H3])
+                fs[H1] += mu[j] * _fmax(-d[j], fs[H3])
             fs[T0] = funx + fs[H1]
             fs[H3] = fs[GS] - fs[H1] * fs[H4]
             ist[MODE] = 8
@@ -899,11 +913,13 @@ def slsqp(fs, ist, funx, gradx, C, d, sol, mult, xl, xu, buffer):
             t = funx
             for j in range(m):
                 fs[H1] = d[j] if j < meq else 0.0
-                t = t + mu[j] * max(-d[j], fs[H1])
+                t = t + mu[j] * _fmax(-d[j], fs[H1])
             fs[T] = t
             fs[H1] = fs[T] - fs[T0]
-            if fs[H1] > fs[H3] / 10.0 and ist[LINE] <= 10:
-                fs[ALPHA] = max(fs[H3] / (2.0 * (fs[H3] - fs[H1])), 0.1)
+            # as scipy's test, NaN-safe: a NaN merit (the objective or a constraint NaN
+            # at the trial point) keeps the line search backtracking
+            if not (fs[H1] <= fs[H3] / 10.0 or ist[LINE] > 10):
+                fs[ALPHA] = _fmax(fs[H3] / (2.0 * (fs[H3] - fs[H1])), 0.1)
                 label = _LINE_SEARCH
                 continue
             fs[H3] = _violation(d, meq, m)

@@ -297,6 +297,7 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     restored = None  # where the previous round's restoration ended, and its violation
     for _ in range(opts["restore_rounds"] if rounds is None else rounds):
         if restore:
+            z_ended = z
             z, _ = restore_feasibility(problem, z, max_nfev=opts["restore_max_nfev"],
                                        tol=opts["restore_tol"],
                                        stall=opts["restore_stall_iterations"],
@@ -305,6 +306,8 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
             if (best["z"] is None and restored is not None and v > feasible_tol
                     and v > (1.0 - stall_v) * restored[1]
                     and np.max(np.abs(z - restored[0]) / span) < REPEAT_TOL):
+                # the round would repeat the last: the start ends where that one ended
+                z = z_ended
                 status, message = 10, ("Stalled: the restoration returned to where the "
                                        "previous round's SLSQP began; the round would "
                                        "repeat it")

@@ -40,6 +40,7 @@ from .compiled import kernels
 from .config import phase_keys
 from .contact import edge_contact, flush_angle, pose_on_surface, roll_bounds
 from .model import GRAVITY, Arm, CatchGoal, RigidObject, StateGoal, Task
+from .slsqp import BACKENDS as SLSQP_BACKENDS  # planner option slsqp
 
 CS_H = 1e-30
 #: evaluate the grasp, roll and roll-landing blocks' per-sample mechanics with the compiled
@@ -114,9 +115,6 @@ PLANNER_DEFAULTS = {
     #                       1e-6, SLSQP's feasible tolerance, saves evaluations but changes
     #                       plans, and gains little: README "Known gaps")
 }
-
-
-SLSQP_BACKENDS = ("scipy", "numba", "minimize")  # dynmanip_core.slsqp.BACKENDS
 
 
 def check_options(options: dict | None) -> dict:

@@ -67,7 +67,6 @@ def _driven(slsqp, fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback):
              "h3": 0.0, "h4": 0.0, "t": 0.0, "t0": 0.0, "tol": 10.0 * ftol, "exact": 0,
              "inconsistent": 0, "reset": 0, "iter": 0, "itermax": int(maxiter), "line": 0,
              "m": m, "meq": meq, "mode": 0, "n": n}
-    indices = np.zeros([max(m + 2 * n + 2, 1)], dtype=np.int32)
     size = (n * (n + 1) // 2 + 3 * m * n - (m + 5 * n + 7) * meq + 9 * m + 8 * n * n
             + 35 * n + meq * meq + 28)
     if mieq == 0:
@@ -94,7 +93,9 @@ def _driven(slsqp, fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback):
     if m:
         normals()
         values()
-    if slsqp is None:
+    if slsqp is not None:  # scipy's routine's integer workspace
+        indices = np.zeros([max(m + 2 * n + 2, 1)], dtype=np.int32)
+    else:
         kernel = kernels("_slsqp_numba")
         fs = np.array([state[k] for k in kernel.F_NAMES], dtype=float)
         ist = np.array([state[k] for k in kernel.I_NAMES], dtype=np.int64)
@@ -149,6 +150,8 @@ def minimize_slsqp(fun, grad, x0, lb, ub, eq=None, ineq=None, maxiter=100, ftol=
     docstring)."""
     lb = np.asarray(lb, dtype=float)
     ub = np.asarray(ub, dtype=float)
+    if np.isnan(lb).any() or np.isnan(ub).any():
+        raise ValueError("SLSQP bounds must be numbers (-inf or inf for none), not NaN")
     if backend == "numba":
         return _driven(None, fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol, callback)
     if backend == "scipy" and _driver_works():
@@ -181,7 +184,6 @@ def _driver_works() -> bool:
     ref = _scipy(*args)
     return bool(got.x.tobytes() == ref.x.tobytes() and got.nit == ref.nit
                 and got.status == ref.status)
-
 
 
 def warm_up_numba():

@@ -1,7 +1,8 @@
 """The planner's SLSQP (dynmanip_core.slsqp and its compiled twin _slsqp_numba).
 
-Three backends run Kraft's SLSQP: ``"numba"`` (the planner's), ``"scipy"`` (scipy's compiled
-routine driven directly) and ``"minimize"`` (scipy.optimize.minimize).  Checked here:
+Three backends run Kraft's SLSQP: ``"scipy"`` (scipy's compiled routine driven directly, the
+planner's default), ``"numba"`` (planner option ``slsqp: numba``) and ``"minimize"``
+(scipy.optimize.minimize).  Checked here:
 
 * the scipy driver gives minimize's iterates bit for bit (known-answer problems, a callback
   stop, an incompatible problem);
@@ -12,7 +13,12 @@ routine driven directly) and ``"minimize"`` (scipy.optimize.minimize).  Checked 
   squares, the QR and RQ factorisations against their products, the BFGS update of the
   LDL' factors against the dense formula, and each QP subproblem's step against the
   Karush-Kuhn-Tucker conditions of that QP;
-* the planner's SLSQP runs on the roll task (well-conditioned QPs) end where scipy's do.
+* one call of each routine from the same state, on random problems with and without
+  equalities, inconsistent linearisations (Kraft's augmented problem) and missing bounds:
+  the same mode, and where both take a step, the same step and multipliers;
+* a NaN objective beyond part of the box: both backtrack out of it;
+* the planner's SLSQP runs on the roll task (well-conditioned QPs) end where scipy's do,
+  and the planner option reaches the routine.
 """
 from __future__ import annotations
 
@@ -295,3 +301,114 @@ def test_planner_runs_end_where_scipys_do(task, monkeypatch):
         assert runs["numba"]["status"] == runs["scipy"]["status"]
         np.testing.assert_allclose(runs["numba"]["z"], runs["scipy"]["z"], rtol=1e-8,
                                    atol=1e-10)
+
+
+def _one_call(routine, n, m, meq, g, C, d, lo, hi):
+    """One call of a routine (scipy's or the numba one) from SLSQP's start (mode 0, x = 0):
+    (mode, h4, x, multipliers)."""
+    x = np.zeros(n)
+    mult = np.zeros(m + 2 * n + 2)
+    xl = np.where(np.isfinite(lo), lo, np.nan)
+    xu = np.where(np.isfinite(hi), hi, np.nan)
+    size = (n * (n + 1) // 2 + 3 * m * n - (m + 5 * n + 7) * meq + 9 * m + 8 * n * n
+            + 35 * n + meq * meq + 28 + 2 * n * (n + 1))
+    buffer = np.zeros(size)
+    if routine == "numba":
+        fs = np.zeros(len(K.F_NAMES))
+        fs[K.ACC] = 1e-6
+        ist = np.zeros(len(K.I_NAMES), dtype=np.int64)
+        ist[K.ITERMAX], ist[K.M], ist[K.MEQ], ist[K.N] = 100, m, meq, n
+        K.slsqp(fs, ist, 0.0, g, C, d, x, mult, xl, xu, buffer)
+        return int(ist[K.MODE]), float(fs[K.H4]), x, mult[:m]
+    state = {k: 0.0 for k in K.F_NAMES}
+    state.update({k: 0 for k in K.I_NAMES})
+    state.update(acc=1e-6, itermax=100, m=m, meq=meq, n=n)
+    routine(state, 0.0, g, C, d, x, mult, xl, xu, buffer,
+            np.zeros(m + 2 * n + 2, dtype=np.int32))
+    return int(state["mode"]), float(state["h4"]), x, mult[:m]
+
+
+def test_one_call_from_the_same_state_agrees_with_scipys_routine():
+    # the first QP step (B = I) on random problems: equalities or not, consistent or
+    # inconsistent linearisations (d may make the rows contradict each other and the box),
+    # and some bounds missing.  Where both routines take a step (mode 1), the steps and
+    # multipliers agree; a different mode is allowed only where the step is degenerate (the
+    # merit's directional derivative within 1e-6 of zero decides whether BFGS resets)
+    routine = slsqp._compiled()
+    if routine is None:
+        pytest.skip("scipy's compiled SLSQP routine is not available")
+    rng = np.random.default_rng(5)
+    both, augmented = 0, 0
+    for _ in range(200):
+        n = int(rng.integers(3, 12))
+        meq, mineq = int(rng.integers(0, 4)), int(rng.integers(1, 120))
+        m = meq + mineq
+        C = np.asfortranarray(rng.normal(size=(m, n)))
+        d = rng.normal(scale=0.5, size=m)
+        g = rng.normal(size=n)
+        lo, hi = np.full(n, -2.0), np.full(n, 2.0)
+        lo[rng.random(n) < 0.2] = -np.inf
+        hi[rng.random(n) < 0.2] = np.inf
+        got = _one_call("numba", n, m, meq, g, C.copy(order="F"), d.copy(), lo, hi)
+        ref = _one_call(routine, n, m, meq, g, C.copy(order="F"), d.copy(), lo, hi)
+        if got[0] == ref[0] == 1:
+            both += 1
+            augmented += ref[1] != 1.0
+            scale = max(1.0, np.abs(ref[2]).max())
+            np.testing.assert_allclose(got[2], ref[2], atol=1e-7 * scale)
+            np.testing.assert_allclose(got[3], ref[3], atol=1e-7 * max(1.0, np.abs(ref[3]).max()))
+        else:
+            assert abs(float(g @ ref[2])) < 1e-6 or abs(float(g @ got[2])) < 1e-6 or \
+                {got[0], ref[0]} <= {1, 8}, (got[0], ref[0])
+    assert both >= 60 and augmented >= 30  # 90 and 68 of the 200 draws here
+
+
+def test_a_nan_objective_makes_both_backtrack():
+    # f is NaN beyond x0 = 1.5: the first full step lands there; the line search must back
+    # off it (a NaN merit is not an acceptable one), as scipy's does, and both then creep
+    # up to the region's edge
+    def fun(x):
+        return np.nan if x[0] > 1.5 else (x[0] - 3.0) ** 2 + (x[1] - 0.5) ** 2
+
+    def grad(x):
+        return np.array([2 * (x[0] - 3.0), 2 * (x[1] - 0.5)])
+    res = {b: minimize_slsqp(fun, grad, np.array([0.0, 1.0]), np.zeros(2), np.full(2, 3.0),
+                             maxiter=50, ftol=1e-10, backend=b) for b in ("numba", "scipy")}
+    for r in res.values():  # at the NaN region's edge, not at the box's far corner (3, 0)
+        assert r.x[0] <= 1.5 + 1e-6 and r.x[1] > 0.4
+    np.testing.assert_allclose(res["numba"].x, res["scipy"].x, rtol=1e-9)
+    assert res["numba"].nit == res["scipy"].nit
+
+
+def test_a_nan_bound_is_refused():
+    with pytest.raises(ValueError, match="SLSQP bounds must be numbers"):
+        minimize_slsqp(**{**args_of(quadratic()), "lb": np.array([0.0, np.nan])})
+
+
+def test_the_planner_option_reaches_the_routine(monkeypatch):
+    # solve_start with planner option slsqp: numba runs the numba routine, and with the
+    # default, scipy's
+    calls = {"numba": 0, "scipy": 0}
+    numba_routine, scipy_compiled = K.slsqp, slsqp._compiled
+
+    def counted_numba(*a):
+        calls["numba"] += 1
+        return numba_routine(*a)
+
+    def counted_scipy():
+        routine = scipy_compiled()
+
+        def run(*a):
+            calls["scipy"] += 1
+            return routine(*a)
+        return run
+    monkeypatch.setattr(K, "slsqp", counted_numba)
+    monkeypatch.setattr(slsqp, "_compiled", counted_scipy)
+    t = LIB.tasks["carry"]
+    for backend, options in (("numba", {"slsqp": "numba"}), ("scipy", None)):
+        problem, _ = make_problems(LIB.arm, LIB.objects[t.object], t, options)
+        z0 = initial_guesses(problem)[0][1]
+        before = dict(calls)
+        planner.solve_start(problem, z0)
+        other = "scipy" if backend == "numba" else "numba"
+        assert calls[backend] > before[backend] and calls[other] == before[other]
