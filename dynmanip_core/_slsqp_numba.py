@@ -8,7 +8,8 @@ Lawson-Hanson NNLS over one column per inequality row, and applies each Househol
 reflection to each column with its own LAPACK ``dlarf`` call (a BLAS ``dgemv`` and ``dger``
 per column). With the planner's 600 to 800 rows and 12 to 15 variables, those calls'
 overhead is most of a subproblem's 1 to 5 ms; written as loops, the routine takes 2.6 to
-4.6x less time on the shipped tasks (bench/RESULTS.md, "SLSQP backends").
+4.5x less time on the shipped tasks, 5.0x on the throw at 50 samples a phase
+(bench/RESULTS.md, "SLSQP backends").
 
 The algorithm is scipy's step for step: the same reverse-communication modes, L1 merit
 line search, BFGS update of the LDL' factors (Fletcher and Powell's composite-t method),
