@@ -1,7 +1,7 @@
 """``dynmanip plan``: plan a task (or a composed sequence) and write its plan file.
 
-    dynmanip plan TASK [-o FILE] [--plot FILE] [--set KEY=VALUE ...] [--starts N]
-                       [--workers N]
+    dynmanip plan TASK [-o FILE] [--plot FILE] [--set KEY=VALUE ...]
+                       [--option NAME=VALUE ...] [--starts N] [--workers N]
 
 prints one progress line per start (start, iterations, mu, feasible, time) and a summary;
 writes the plan file (JSON, docs/plan-file.md) to FILE (default out/TASK.plan.json); exit
@@ -28,6 +28,10 @@ def register(subparsers):
     p.add_argument("--plot", metavar="FILE", default=None, help="draw the plan to a PNG")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                    help="override a task field, e.g. --set goal.theta=-0.6 (repeatable)")
+    p.add_argument("--option", metavar="NAME=VALUE", action="append", default=[],
+                   help="a planner option over the task's own (names and types of "
+                        "dynmanip_core.problem.PLANNER_DEFAULTS), e.g. --option slsqp=numba "
+                        "(repeatable; for a sequence, over each step's)")
     p.add_argument("--starts", type=int, default=None, metavar="N",
                    help="random starts in addition to the task-shaped guesses")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
@@ -52,6 +56,26 @@ def parse_overrides(items) -> dict:
             raise UsageError(f"--set {item!r}: value must be finite")
         out[key.strip()] = value
     return out
+
+
+def parse_options(items) -> dict:
+    """``--option NAME=VALUE`` items as planner options: a JSON value, or a bare word as
+    text (``slsqp=numba``), checked as a task's ``planner:`` mapping is."""
+    from .config import ConfigError, planner_options
+    raw = {}
+    for item in items:
+        if "=" not in item:
+            raise UsageError(f"--option {item!r}: expected NAME=VALUE")
+        name, text = item.split("=", 1)
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        raw[name.strip()] = value
+    try:
+        return dict(planner_options("--option", raw))
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def progress_line(run: dict) -> str:
@@ -85,7 +109,10 @@ def run(args) -> int:
     except (ConfigError, OSError) as exc:
         raise UsageError(str(exc)) from None
     overrides = parse_overrides(args.set)
+    options = parse_options(args.option)
     kw = {} if args.starts is None else {"n_random": args.starts}
+    if options:
+        kw["options"] = options
     if args.starts is not None and args.starts < 0:
         raise UsageError("--starts must be >= 0")
     print(f"planning {args.task} ...", flush=True)

@@ -589,6 +589,20 @@ def _task(src, key, name, value, arm, objects) -> Task:
     return Task(**kw)
 
 
+class _Named(_Source):
+    """A source that is not a file (a command line), for the same error messages."""
+
+    def __init__(self, name):
+        self.name = name
+
+
+def planner_options(where: str, value) -> tuple:
+    """Planner options given outside a config file (``where`` names the source, e.g.
+    ``"--option"``), checked as a task's ``planner:`` mapping is: names of
+    PLANNER_DEFAULTS, each of its default's type.  Raises ConfigError."""
+    return _planner_options(_Named(where), "", value)
+
+
 def _planner_options(src, key, value) -> tuple:
     """A task's planner options: names of dynmanip_core.problem.PLANNER_DEFAULTS, each of its
     default's type; as sorted (name, value) pairs."""

@@ -940,6 +940,10 @@ def test_cli_plan_writes_plan_and_figure(tmp_path, capsys, monkeypatch):
     (["--set", "knots=3"], r"n_knots must be an integer >= 4"),
     (["--workers", "0"], r"--workers must be >= 1, got 0"),
     (["--starts", "-1"], r"--starts must be >= 0"),
+    (["--option", "slsqp"], r"--option 'slsqp': expected NAME=VALUE"),
+    (["--option", "slsqp=fortran"], r"--option: slsqp: unknown SLSQP backend 'fortran'"),
+    (["--option", "restore_rounds=two"], r"--option: restore_rounds: expected an integer"),
+    (["--option", "max_iter=10"], r"--option: max_iter: unknown key 'max_iter'"),
 ])
 def test_cli_plan_bad_set_exits_2(tmp_path, capsys, args, pattern):
     from dynmanip_ros.cli import main
@@ -949,6 +953,24 @@ def test_cli_plan_bad_set_exits_2(tmp_path, capsys, args, pattern):
     assert err.startswith("dynmanip plan: error: ")
     assert re.search(pattern, err), err
     assert not out.exists()
+
+
+def test_cli_plan_option_reaches_the_planner(tmp_path, monkeypatch):
+    # --option NAME=VALUE: planner options over the task's own, to plan() as options
+    from dynmanip_core import planner
+    from dynmanip_ros.cli import main
+    seen = {}
+    real = planner.plan
+
+    def recording(*a, **k):
+        seen.update(k)
+        return real(*a, **k)
+    monkeypatch.setattr(planner, "plan", recording)
+    out = tmp_path / "carry.json"
+    assert main(["plan", "carry", "-o", str(out), "--workers", "1", "--option", "slsqp=numba",
+                 "--option", "stall_iterations=25"]) == 0
+    assert seen["options"] == {"slsqp": "numba", "stall_iterations": 25}
+    assert Plan.load(out).success
 
 
 def test_cli_plan_unknown_task_exits_2(tmp_path, capsys):
