@@ -41,20 +41,29 @@ def register(subparsers):
     p.set_defaults(func=run)
 
 
-def parse_overrides(items) -> dict:
-    out = {}
+def _assignments(items, flag, name, bare_words):
+    """(key, value, item) of each ``flag NAME=VALUE`` item, the value parsed as JSON; a
+    value that is not JSON is a usage error, or, with ``bare_words``, the text itself."""
     for item in items:
         if "=" not in item:
-            raise UsageError(f"--set {item!r}: expected KEY=VALUE")
+            raise UsageError(f"{flag} {item!r}: expected {name}=VALUE")
         key, text = item.split("=", 1)
         try:
             value = json.loads(text)
         except json.JSONDecodeError:
-            raise UsageError(f"--set {item!r}: {text!r} is not a number or JSON value") \
-                from None
+            if not bare_words:
+                raise UsageError(f"{flag} {item!r}: {text!r} is not a number or JSON "
+                                 f"value") from None
+            value = text
+        yield key.strip(), value, item
+
+
+def parse_overrides(items) -> dict:
+    out = {}
+    for key, value, item in _assignments(items, "--set", "KEY", bare_words=False):
         if isinstance(value, float) and not math.isfinite(value):
             raise UsageError(f"--set {item!r}: value must be finite")
-        out[key.strip()] = value
+        out[key] = value
     return out
 
 
@@ -62,16 +71,8 @@ def parse_options(items) -> dict:
     """``--option NAME=VALUE`` items as planner options: a JSON value, or a bare word as
     text (``slsqp=numba``), checked as a task's ``planner:`` mapping is."""
     from .config import ConfigError, planner_options
-    raw = {}
-    for item in items:
-        if "=" not in item:
-            raise UsageError(f"--option {item!r}: expected NAME=VALUE")
-        name, text = item.split("=", 1)
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        raw[name.strip()] = value
+    raw = {key: value for key, value, _ in _assignments(items, "--option", "NAME",
+                                                           bare_words=True)}
     try:
         return dict(planner_options("--option", raw))
     except ConfigError as exc:
