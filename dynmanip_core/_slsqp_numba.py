@@ -778,6 +778,16 @@ _MODE0, _RESET_BFGS, _ITER_START, _LINE_SEARCH, _MODE1, _LABEL255, _MODEM1 = ran
 
 
 @numba.njit(cache=True)
+def _lagrangian_gradient(gradx, C, mult, m, out):
+    """out[:n] = gradx - C' mult[:m], the Lagrangian's gradient (scipy's dgemv "T")."""
+    for i in range(gradx.size):
+        acc = gradx[i]
+        for j in range(m):
+            acc -= C[j, i] * mult[j]
+        out[i] = acc
+
+
+@numba.njit(cache=True)
 def _violation(d, meq, m):
     """sum of fmax(-d_j, d_j) over the equalities and fmax(-d_j, 0) over the inequalities."""
     s = 0.0
@@ -867,11 +877,7 @@ def slsqp(fs, ist, funx, gradx, C, d, sol, mult, xl, xu, buffer):
             elif ist[MODE] != 1:
                 return
             # multipliers for the L1 test
-            for i in range(n):
-                acc = gradx[i]
-                for j in range(m):
-                    acc -= C[j, i] * mult[j]
-                v[i] = acc
+            _lagrangian_gradient(gradx, C, mult, m, v)
             fs[F0] = funx
             x0[:] = sol[:n]
             gs = 0.0
@@ -939,11 +945,8 @@ def slsqp(fs, ist, funx, gradx, C, d, sol, mult, xl, xu, buffer):
                 ist[MODE] = 8
             return
         else:  # _MODEM1: gradients at the new iterate; the BFGS update
-            for i in range(n):
-                acc = gradx[i]
-                for j in range(m):
-                    acc -= C[j, i] * mult[j]
-                u[i] = acc - v[i]
+            _lagrangian_gradient(gradx, C, mult, m, u)
+            u[:n] -= v[:n]
             v[:n] = s[:n]
             _tpmv_lower_unit_t(bfgs, v[:n])
             j = 0

@@ -162,6 +162,17 @@ def minimize_slsqp(fun, grad, x0, lb, ub, eq=None, ineq=None, maxiter=100, ftol=
     raise ValueError(f"unknown SLSQP backend {backend!r}; known: {', '.join(BACKENDS)}")
 
 
+# (fun, grad, x0, lb, ub, eq, ineq, maxiter, ftol) of the small problem the backends are
+# checked and loaded on
+_SMALL_PROBLEM = (
+    lambda x: (x[0] - 1) ** 2 + (x[1] - 2.5) ** 2,
+    lambda x: np.array([2 * (x[0] - 1), 2 * (x[1] - 2.5)]), np.array([2.0, 0.0]),
+    np.zeros(2), np.full(2, 4.0),
+    (lambda x: np.array([x[0] + x[1] - 3.0]), lambda x: np.array([[1.0, 1.0]])),
+    (lambda x: np.array([x[0] - 2 * x[1] + 2]), lambda x: np.array([[1.0, -2.0]])),
+    100, 1e-10)
+
+
 @functools.cache
 def _driver_works() -> bool:
     """Whether the compiled routine is there and answers a small problem as ``minimize``
@@ -171,12 +182,7 @@ def _driver_works() -> bool:
     slsqp = _compiled()
     if slsqp is None:
         return False
-    args = (lambda x: (x[0] - 1) ** 2 + (x[1] - 2.5) ** 2,
-            lambda x: np.array([2 * (x[0] - 1), 2 * (x[1] - 2.5)]), np.array([2.0, 0.0]),
-            np.zeros(2), np.full(2, 4.0),
-            (lambda x: np.array([x[0] + x[1] - 3.0]), lambda x: np.array([[1.0, 1.0]])),
-            (lambda x: np.array([x[0] - 2 * x[1] + 2]), lambda x: np.array([[1.0, -2.0]])),
-            100, 1e-10, None)
+    args = _SMALL_PROBLEM + (None,)  # no callback
     try:
         got = _driven(slsqp, *args)
     except Exception:  # another calling convention: use minimize
@@ -189,9 +195,4 @@ def _driver_works() -> bool:
 def warm_up_numba():
     """Load the numba SLSQP (compiled once per install into ``__pycache__``, then loaded in
     about 0.3 s) by solving the small problem of :func:`_driver_works` with it."""
-    minimize_slsqp(lambda x: (x[0] - 1) ** 2 + (x[1] - 2.5) ** 2,
-                   lambda x: np.array([2 * (x[0] - 1), 2 * (x[1] - 2.5)]),
-                   np.array([2.0, 0.0]), np.zeros(2), np.full(2, 4.0),
-                   (lambda x: np.array([x[0] + x[1] - 3.0]), lambda x: np.array([[1.0, 1.0]])),
-                   (lambda x: np.array([x[0] - 2 * x[1] + 2]),
-                    lambda x: np.array([[1.0, -2.0]])), 100, 1e-10, backend="numba")
+    minimize_slsqp(*_SMALL_PROBLEM, backend="numba")
