@@ -207,8 +207,8 @@ def _recording_progress(clock, runs, groups=None):
         run = dict(run, cpu=now - last["cpu"], eval_wall=ev[0] - last["eval"][0],
                    eval_cpu=ev[1] - last["eval"][1])
         last["cpu"], last["eval"] = now, ev
-        if groups is not None:
-            if run["start"] == 0:
+        if groups is not None:  # per primitive (a sequence's come task by task)
+            if not groups or groups[-1][0]["task"] != run["task"]:
                 groups.append([])
             groups[-1].append(run)
         runs.append(run)

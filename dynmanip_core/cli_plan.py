@@ -79,8 +79,13 @@ def parse_options(items) -> dict:
         raise UsageError(str(exc)) from None
 
 
-def progress_line(run: dict) -> str:
-    return (f"  start {run['start']:2d} ({run['kind']:6s}) iterations {run['iterations']:4d}  "
+def progress_line(run: dict, name: str | None = None) -> str:
+    """A start's line; for a start of a sequence's primitive (its ``task`` is not ``name``),
+    the primitive's name first."""
+    task = run.get("task")
+    where = f"{task} " if task is not None and task != name else ""
+    return (f"  {where}start {run['start']:2d} ({run['kind']:6s}) "
+            f"iterations {run['iterations']:4d}  "
             f"mu {run['mu']:.4f}  feasible {'yes' if run['feasible'] else 'no ':3s}  "
             f"{run['time']:6.2f} s")
 
@@ -119,7 +124,7 @@ def run(args) -> int:
     print(f"planning {args.task} ...", flush=True)
     try:
         result = plan(library, args.task, overrides=overrides,
-                      progress=lambda r: print(progress_line(r), flush=True),
+                      progress=lambda r: print(progress_line(r, args.task), flush=True),
                       workers=args.workers, **kw)
     except (KeyError, ValueError) as exc:
         raise UsageError(str(exc).strip("'\"")) from None

@@ -31,8 +31,8 @@ from .plan import Plan
 
 #: the scalar fields of a start's record that go to the progress callback (the design
 #: vector and the re-check's tables stay in the child)
-PROGRESS_FIELDS = ("start", "kind", "iterations", "evaluations", "time", "status", "message",
-                   "objective", "mu", "feasible")
+PROGRESS_FIELDS = ("task", "start", "kind", "iterations", "evaluations", "time", "status",
+                   "message", "objective", "mu", "feasible")
 #: exceptions re-raised with their own type (bad requests); anything else is an internal error
 PASSED_THROUGH = {"ValueError": ValueError, "KeyError": KeyError, "TypeError": TypeError}
 

@@ -27,7 +27,7 @@ from .problem import ManipulationProblem, settle_angle
 from .recheck import recheck
 from .roll import RollGeometry, integrate_roll, roll_dynamics
 from .slsqp import minimize_slsqp
-from .start_pool import check_workers, run_starts
+from .start_pool import check_workers, run_jobs
 from .trf import least_squares_trf
 
 SAMPLE_DT = 1e-3  # s, plan file sampling
@@ -433,7 +433,7 @@ def plan_task(library: Library, task: Task, progress=None, n_random: int = 4,
     columns one thread is no slower (bench/RESULTS.md, "BLAS threads")."""
     check_workers(workers)
     with threadpool_limits(limits=1, user_api="blas"):
-        return _plan_task(library, task, progress, n_random, options, workers)
+        return _plan_tasks(library, [task], progress, n_random, options, workers)[0]
 
 
 def make_problems(arm, obj, task: Task, options: dict | None):
@@ -483,49 +483,90 @@ def run_start(problem: ManipulationProblem, relaxed, i: int, kind: str, z0) -> d
     return run
 
 
-def _plan_task(library, task, progress, n_random, options, workers) -> Plan:
-    if task.object not in library.objects:
-        raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
-    obj = library.objects[task.object]
-    problem, relaxed = make_problems(library.arm, obj, task, options)
-    t_start = time.perf_counter()
-    spec = pickle.dumps((library.arm, obj, task, options))
+class _MultiStart:
+    """One task's multi-start while it is planned: its problems, its starts and their
+    records so far."""
 
-    def run_batch(batch, offset):  # the records of starts offset, offset + 1, ...
-        shown = None if progress is None else (
-            lambda run: progress({**run, "start": run["start"] + offset}))
-        if workers > 1 and len(batch) > 1:
-            runs = run_starts(lambda i: run_start(problem, relaxed, i, *batch[i]), spec, batch,
-                              workers, shown)
+    def __init__(self, library, task, options, n_random):
+        if task.object not in library.objects:
+            raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
+        obj = library.objects[task.object]
+        self.task = task
+        self.problem, self.relaxed = make_problems(library.arm, obj, task, options)
+        self.spec = pickle.dumps((library.arm, obj, task, options))
+        self.n_random = n_random
+        self.starts = initial_guesses(self.problem, n_random=n_random)
+        self.pending = list(range(len(self.starts)))  # starts not yet solved
+        self.runs = []
+        self.batches = 1
+
+    def retry(self, retry_batches: int):
+        """While no start is feasible, up to ``retry_batches`` more batches of n_random
+        random starts (the next draws of the same seeded stream), pending."""
+        self.pending = []
+        if any(r["feasible"] for r in self.runs) or self.n_random == 0 \
+                or self.batches > retry_batches:
+            return
+        more = initial_guesses(self.problem,
+                               n_random=self.n_random * (self.batches + 1))[len(self.starts):]
+        self.pending = list(range(len(self.starts), len(self.starts) + len(more)))
+        self.starts += more
+        self.batches += 1
+
+
+def _plan_tasks(library, tasks, progress, n_random, options, workers) -> list[Plan]:
+    """Plan independent primitives (no one starting where another ends) together: with
+    ``workers`` > 1 their starts share one queue, so that a helper never waits for one
+    task's last start while another task has starts left.  Each plan is the one
+    :func:`plan_task` gives the task alone, to the last bit; its ``time`` is then the sum
+    of its starts' times, not a wall time of its own.  ``progress`` sees each start's record
+    (with ``task``, the task's name) task by task, in start order."""
+    t_start = time.perf_counter()
+    work = [_MultiStart(library, task, options, n_random) for task in tasks]
+    while True:
+        jobs = [(k, i) for k, ms in enumerate(work) for i in ms.pending]
+        if not jobs:
+            break
+
+        def solve(j):
+            k, i = jobs[j]
+            ms = work[k]
+            return run_start(ms.problem, ms.relaxed, i, *ms.starts[i])
+
+        shown = iter(range(len(jobs)))  # the records come in job order
+
+        def show(run):
+            run["task"] = work[jobs[next(shown)][0]].task.name
+            if progress is not None:
+                progress(run)
+        if workers > 1 and len(jobs) > 1:
+            runs = run_jobs(solve, [(work[k].spec, i, *work[k].starts[i]) for k, i in jobs],
+                            workers, show)
         else:
             runs = []
-            for i, (kind, z0) in enumerate(batch):
-                runs.append(run_start(problem, relaxed, i, kind, z0))
-                if shown is not None:
-                    shown(runs[-1])
-        for run in runs:
-            run["start"] += offset
-        return runs
+            for j in range(len(jobs)):
+                runs.append(solve(j))
+                show(runs[-1])
+        for (k, _), run in zip(jobs, runs):
+            work[k].runs.append(run)
+        for ms in work:
+            ms.retry(ms.problem.opts["retry_batches"])
+    elapsed = time.perf_counter() - t_start
+    return [_best_plan(ms, elapsed if len(work) == 1 else None) for ms in work]
 
-    # a first batch of starts; while none is feasible, up to retry_batches more of
-    # n_random random ones each (the next draws of the same seeded stream)
-    starts = initial_guesses(problem, n_random=n_random)
-    runs = run_batch(starts, 0)
-    batches = 1
-    while (not any(r["feasible"] for r in runs) and n_random > 0
-           and batches <= problem.opts["retry_batches"]):
-        more = initial_guesses(problem, n_random=n_random * (batches + 1))[len(starts):]
-        runs += run_batch(more, len(starts))
-        starts += more
-        batches += 1
+
+def _best_plan(ms: _MultiStart, elapsed) -> Plan:
+    """The plan of a finished multi-start: its best re-checked start, or a failure naming
+    what the closest start could not meet.  ``elapsed`` None: the task was planned with
+    others, and its time is the sum of its starts'."""
+    task, problem, runs = ms.task, ms.problem, ms.runs
     best = None
     for run in runs:  # the first of the lowest objectives among the feasible starts
         if run["feasible"] and (best is None or run["objective"] < best["objective"]):
             best = run
-    elapsed = time.perf_counter() - t_start
     solver = {"starts": len(runs), "feasible_starts": sum(r["feasible"] for r in runs),
-              "batches": batches,
-              "time": elapsed,
+              "batches": ms.batches,
+              "time": sum(r["time"] for r in runs) if elapsed is None else elapsed,
               "iterations": int(sum(r["iterations"] for r in runs)),
               "evaluations": int(sum(r["evaluations"] for r in runs)),
               "runs": [{k: r[k] for k in ("start", "kind", "iterations", "evaluations",
@@ -796,24 +837,61 @@ def _joined(chunks, chunk):
 def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
                   options: dict | None = None, workers: int = 1) -> Plan:
     """Plan a composed task: each primitive starts where the previous one ended, glued by
-    static-equilibrium carries (minimum-jerk moves, checked against the grasp cone)."""
+    static-equilibrium carries (minimum-jerk moves, checked against the grasp cone).
+
+    A primitive after a carry starts at rest at the carry's angle, whatever the primitive
+    before it did, so such primitives (and the first) are planned together
+    (:func:`_plan_tasks`: with ``workers`` > 1 their starts share the helpers); one that
+    follows another primitive directly is planned once that one's plan gives its start.
+    The plans are those of planning step by step, to the last bit."""
     from .contact import edge_contact, grasp_margins
+    check_workers(workers)
     obj = library.objects[seq.object]
     arm = library.arm
+    steps = list(seq.steps)
+    for i, step in enumerate(steps):
+        if isinstance(step, Carry):
+            if not any(isinstance(s, str) for s in steps[:i]):
+                raise ValueError(f"sequence {seq.name!r}: step {i} is a carry before any task")
+        elif library.tasks[step].object != seq.object:
+            raise ValueError(f"sequence {seq.name!r}: task {step!r} uses object "
+                             f"{library.tasks[step].object!r}, the sequence {seq.object!r}")
+    t_start = time.perf_counter()
+    plans: dict = {}  # step index -> its plan
+    while True:
+        ready = []  # the primitives whose start is known: (step index, task)
+        for i, step in enumerate(steps):
+            if isinstance(step, Carry) or i in plans:
+                continue
+            before = steps[i - 1] if i else None
+            if before is None:
+                ov = {}
+            elif isinstance(before, Carry):
+                ov = {"initial_theta": float(before.theta), "initial_dtheta": 0.0}
+            elif i - 1 in plans and plans[i - 1].success:
+                ov = {"initial_theta": float(plans[i - 1].goal["theta"]),
+                      "initial_dtheta": 0.0}
+            else:
+                continue  # after a primitive not yet planned, or one that failed
+            ready.append((i, apply_overrides(library.tasks[step], ov)))
+        if not ready:
+            break
+        with threadpool_limits(limits=1, user_api="blas"):  # as plan_task pins it
+            done = _plan_tasks(library, [task for _, task in ready], progress, n_random,
+                               options, workers)
+        plans.update((i, p) for (i, _), p in zip(ready, done))
+    elapsed = time.perf_counter() - t_start
+
     parts = []
-    plans = []
     theta = None
     contact = None
     t_offset = 0.0
     arm_chunks, obj_chunks, phases = [], [], []
-    total_time = 0.0
-    iters = evals = 0
+    iters = sum(p.solver.get("iterations", 0) for p in plans.values())
+    evals = sum(p.solver.get("evaluations", 0) for p in plans.values())
     mus = []
-    steps = list(seq.steps)
     for i, step in enumerate(steps):
         if isinstance(step, Carry):
-            if contact is None or theta is None:
-                raise ValueError(f"sequence {seq.name!r}: step {i} is a carry before any task")
             surf = arm.surface(contact.surface)
             ec = edge_contact(obj, surf, contact.edge, contact.s)
             t, th, dth, ddth = carry_trajectory(arm, obj, ec, theta, step.theta, step.duration,
@@ -843,30 +921,18 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
             theta = step.theta
             continue
         task = library.tasks[step]
-        if task.object != seq.object:
-            raise ValueError(f"sequence {seq.name!r}: task {step!r} uses object "
-                             f"{task.object!r}, the sequence {seq.object!r}")
-        ov = {}
-        if theta is not None:
-            ov["initial_theta"] = float(theta)
-            ov["initial_dtheta"] = 0.0
         if contact is not None:
             if task.contact.kind != "line" or task.contact.surface != contact.surface \
                     or task.contact.edge != contact.edge \
                     or abs(task.contact.s - contact.s) > 1e-6:
                 raise ValueError(f"sequence {seq.name!r}: task {step!r} starts with "
                                  f"{task.contact}, but the previous step ends with {contact}")
-        p = plan_task(library, apply_overrides(task, ov), progress=progress, n_random=n_random,
-                      options=options, workers=workers)
-        plans.append(p)
+        p = plans[i]
         parts.append(step)
-        total_time += p.solver.get("time", 0.0)
-        iters += p.solver.get("iterations", 0)
-        evals += p.solver.get("evaluations", 0)
         if not p.success:
             return Plan(task=seq.name, success=False,
                         message=f"step {i} ({step}) failed: {p.message}", parts=parts,
-                        solver={"time": total_time, "iterations": iters,
+                        solver={"time": elapsed, "iterations": iters,
                                 "evaluations": evals})
         mus.append(p.mu)
         # append the primitive without its hold, shifted in time
@@ -890,6 +956,7 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
         gc = p.goal["contact"]
         contact = Contact(surface=gc["surface"], s=gc["s"], edge=gc["edge"])
         goal = p.goal
+    plans = [plans[i] for i in sorted(plans)]
     arm_traj = ArmTrajectory(*[np.concatenate([c[k] for c in arm_chunks]) for k in range(5)],
                              phase=sum((c[5] for c in arm_chunks), []))
     # object samples may overlap at phase joints; keep increasing times
@@ -905,7 +972,7 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
                 message=f"planned {len(plans)} primitives and "
                         f"{len(parts) - len(plans)} carries",
                 mu=float(max(mus)), phases=phases,
-                solver={"time": total_time, "iterations": iters, "evaluations": evals,
+                solver={"time": elapsed, "iterations": iters, "evaluations": evals,
                         "primitives": [{"task": q.task, "mu": q.mu, "time": q.solver["time"],
                                         "iterations": q.solver["iterations"]} for q in plans]},
                 check={"feasible": all(q.check.get("feasible") for q in plans),

@@ -6,7 +6,10 @@ helper processes while the calling process solves starts too, each taking the ne
 order as it comes free.  The answer does not depend on who solved what: every start is the
 same code on the same problem with BLAS pinned to one thread, so its figures are the ones the
 caller would have computed, to the last bit, and the best start is chosen from the records in
-start order as before (test/test_start_pool.py).
+start order as before (test/test_start_pool.py).  The primitives of a sequence that do not
+start where another ends are planned together, their starts in one queue of jobs
+(:meth:`StartPool.run_jobs`), so that no process waits on one task's last start while
+another task has starts left.
 
 The helpers are fresh interpreters (``python -m dynmanip_core.start_pool``, as
 :mod:`dynmanip_core.plan_worker` starts its child, never a fork of a process with threads),
@@ -62,8 +65,9 @@ def _watch_parent(ppid: int):
 
 
 def _serve(conn: Connection):
-    """The helper's loop: ("start", spec, i, kind, z0) -> ("done", i, run) or
-    ("error", i, type name, message, traceback); ("stop",) or a closed socket ends it."""
+    """The helper's loop: ("start", spec, job, i, kind, z0) -> ("done", job, run) or
+    ("error", job, type name, message, traceback), start i of the problem ``spec`` being the
+    caller's job ``job``; ("stop",) or a closed socket ends it."""
     try:
         from threadpoolctl import threadpool_limits
 
@@ -83,7 +87,7 @@ def _serve(conn: Connection):
             return
         if request[0] == "stop":
             return
-        _, spec, i, kind, z0 = request
+        _, spec, job, i, kind, z0 = request
         try:
             if spec not in problems:  # spec: the pickled (arm, object, task, options)
                 if len(problems) >= HELPER_PROBLEMS:
@@ -92,9 +96,10 @@ def _serve(conn: Connection):
             run = run_start(*problems[spec], i, kind, z0)
         except Exception as exc:
             message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-            conn.send(("error", i, type(exc).__name__, str(message), traceback.format_exc()))
+            conn.send(("error", job, type(exc).__name__, str(message),
+                       traceback.format_exc()))
         else:
-            conn.send(("done", i, run))
+            conn.send(("done", job, run))
 
 
 def main(argv=None):
@@ -152,14 +157,14 @@ class _Helper:
 
 
 class _Run:
-    """One multi-start's shared state: the starts not yet taken, the records, the first
-    error (the caller's thread and the feeder thread share it under one condition)."""
+    """One call's shared state: the jobs not yet taken, the records, the first error (the
+    caller's thread and the feeder thread share it under one condition)."""
 
     def __init__(self, n: int):
         self.n = n
         self.results = [None] * n
         self.queue = deque(range(n))
-        self.inflight: dict = {}  # helper -> start index (the feeder's)
+        self.inflight: dict = {}  # helper -> job index (the feeder's)
         self.error = None
         self.stop = False
         self.shown = 0
@@ -229,28 +234,29 @@ class StartPool:
         if helper in self._helpers:
             self._helpers.remove(helper)
 
-    def run(self, local, spec, starts, workers: int, progress=None) -> list:
-        """Every start's record, in start order: ``local(i)`` solves start i here, the
-        helpers get ("start", spec, i, kind, z0) for ``starts[i]`` = (kind, z0), with
-        ``spec`` the pickled (arm, object, task, options); ``progress`` sees each record in
-        start order as soon as it and all before it are in (in this thread).
+    def run_jobs(self, local, jobs, workers: int, progress=None) -> list:
+        """Every job's record, in job order: ``jobs[j]`` = (spec, i, kind, z0) is start i,
+        (kind, z0), of the problem ``spec`` (the pickled (arm, object, task, options)), so
+        that the starts of several problems share the helpers; ``local(j)`` solves job j
+        here; ``progress`` sees each record in job order as soon as it and all before it
+        are in (in this thread).
 
         A thread of this call feeds the helpers and takes their answers while this thread
-        solves, so that a helper is given its next start as soon as it is done (within the
-        interpreter's switch interval), not when this thread's own start ends."""
-        n = len(starts)
+        solves, so that a helper is given its next job as soon as it is done (within the
+        interpreter's switch interval), not when this thread's own job ends."""
+        n = len(jobs)
         with self._lock:
             helpers = self.ensure(min(workers - 1, n))
             state = _Run(n)
-            feeder = threading.Thread(target=self._feed, args=(helpers, spec, starts, state),
+            feeder = threading.Thread(target=self._feed, args=(helpers, jobs, state),
                                       name="start-pool-feeder", daemon=True)
             feeder.start()
             try:
                 while True:
-                    i = state.take()
-                    if i is None:
+                    j = state.take()
+                    if j is None:
                         break
-                    state.put(i, local(i))
+                    state.put(j, local(j))
                     state.show(progress)
                 state.wait_all(progress)
             finally:
@@ -264,18 +270,19 @@ class StartPool:
         return state.results
 
     @staticmethod
-    def _feed(helpers, spec, starts, state):
-        """The feeder thread: hands the next start to each idle ready helper, stores what
+    def _feed(helpers, jobs, state):
+        """The feeder thread: hands the next job to each idle ready helper, stores what
         they answer; records the first error in ``state``."""
         try:
             while not state.stop:
                 for h in helpers:
                     if h not in state.inflight and h.alive() and h.poll_ready():
-                        i = state.take()
-                        if i is None:
+                        j = state.take()
+                        if j is None:
                             break
-                        h.conn.send(("start", spec, i, starts[i][0], starts[i][1]))
-                        state.inflight[h] = i
+                        spec, i, kind, z0 = jobs[j]
+                        h.conn.send(("start", spec, j, i, kind, z0))
+                        state.inflight[h] = j
                 if not state.inflight and state.queue_empty():
                     return
                 watched = [h.conn for h in state.inflight] or [
@@ -289,10 +296,10 @@ class StartPool:
                     msg = h._recv()
                     del state.inflight[h]
                     if msg[0] == "error":
-                        _, i, kind, message, tb = msg
+                        _, j, kind, message, tb = msg
                         if kind in PASSED_THROUGH:
                             raise PASSED_THROUGH[kind](message)
-                        raise StartPoolError(f"start {i}: {kind}: {message}", tb)
+                        raise StartPoolError(f"start {jobs[j][1]}: {kind}: {message}", tb)
                     state.put(msg[1], msg[2])
         except BaseException as exc:
             state.fail(exc)
@@ -323,9 +330,9 @@ def warm(workers: int):
     POOL.ensure(check_workers(workers) - 1)
 
 
-def run_starts(local, spec, starts, workers: int, progress=None) -> list:
-    """:meth:`StartPool.run` on the process's pool."""
-    return POOL.run(local, spec, starts, check_workers(workers), progress)
+def run_jobs(local, jobs, workers: int, progress=None) -> list:
+    """:meth:`StartPool.run_jobs` on the process's pool."""
+    return POOL.run_jobs(local, jobs, check_workers(workers), progress)
 
 
 if __name__ == "__main__":

@@ -290,8 +290,8 @@ class PlannerNode(Node):
     def _progress_callback(self, run=None, *args, **kwargs):
         self._cancel_check()
         if isinstance(run, dict):
-            self.progress = {k: run.get(k) for k in ("start", "kind", "iterations", "mu",
-                                                     "feasible", "time")}
+            self.progress = {k: run.get(k) for k in ("task", "start", "kind", "iterations",
+                                                     "mu", "feasible", "time")}
         else:
             self.progress = {"progress": str(run)}
 

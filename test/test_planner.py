@@ -1151,3 +1151,73 @@ def test_a_first_stage_at_mu_max_ends_after_the_round_that_put_it_there():
     assert relaxed.n_evaluations + problem.n_evaluations - ev0 < n_both
     assert run["status"] == 11 and "at mu_max" in run["message"] and not run["feasible"]
     assert run["mu"] == pytest.approx(mu_max)
+
+
+# ------------------------------------------------------------------------------ sequences
+def _with_sequence(*steps, obj="block"):
+    from dynmanip_core.model import Sequence
+    seq = Sequence(name="trial", object=obj, steps=tuple(steps))
+    return dataclasses.replace(LIB, sequences={**LIB.sequences, "trial": seq})
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_sequences_primitives_plan_together_as_they_plan_alone(workers):
+    """A primitive after a carry starts at rest at the carry's angle, so the sequence plans
+    it beside the ones before it (with helpers, their starts share them); each plan is the
+    one the task gives alone, to the last bit, and the starts are shown task by task, in
+    start order."""
+    from dynmanip_core.model import Carry
+    from dynmanip_core.planner import plan_sequence, plan_task
+    lib = _with_sequence("snatch", Carry(theta=-0.7, duration=1.0), "demo_throw")
+    shown = []
+    seq = plan_sequence(lib, lib.sequences["trial"], workers=workers,
+                        progress=lambda r: shown.append((r["task"], r["start"])))
+    assert seq.success, seq.message
+    alone = [plan_task(LIB, LIB.tasks["snatch"]),
+             plan_task(LIB, apply_overrides(LIB.tasks["demo_throw"],
+                                            {"initial_theta": -0.7, "initial_dtheta": 0.0}))]
+    assert [(q["task"], q["mu"], q["iterations"]) for q in seq.solver["primitives"]] == [
+        (p.task, p.mu, p.solver["iterations"]) for p in alone]
+    assert seq.check["parts"] == [p.check for p in alone]
+    assert shown == [(p.task, r["start"]) for p in alone for r in p.solver["runs"]]
+    for k, p in enumerate(alone):
+        mine = [ph.startswith(f"{p.task}:") for ph in seq.arm.phase]
+        theirs = [k == len(alone) - 1 or ph != "hold" for ph in p.arm.phase]
+        a, b = seq.arm.theta[mine], p.arm.theta[theirs]
+        # (where a primitive joins a carry its first sample is the carry's last: dropped,
+        # or kept BREAK_DT later as a step's second side)
+        assert len(a) in (len(b), len(b) - 1) and a[1 - len(b):].tolist() == b[1:].tolist()
+
+
+def test_a_primitive_right_after_another_starts_where_that_one_ends(monkeypatch):
+    """No carry between them: the second primitive is planned after the first, from the
+    angle it ends at, at rest."""
+    from dynmanip_core import planner
+    first = plan(LIB, "snatch")
+    seen = []
+    real = planner._plan_tasks
+
+    def spy(library, tasks, *args):
+        seen.append([(t.name, t.initial_theta, t.initial_dtheta) for t in tasks])
+        return real(library, tasks, *args)
+    monkeypatch.setattr(planner, "_plan_tasks", spy)
+    lib = _with_sequence("snatch", "demo_throw")
+    seq = plan(lib, "trial", cache=False)
+    assert seen == [[("snatch", LIB.tasks["snatch"].initial_theta, 0.0)],
+                    [("demo_throw", first.goal["theta"], 0.0)]]
+    assert seq.parts == ["snatch", "demo_throw"]
+
+
+@pytest.mark.parametrize("steps,pattern", [
+    (("carry", "snatch"), r"step 0 is a carry before any task"),
+    (("rolling_throw",), r"task 'rolling_throw' uses object 'cube', the sequence 'block'"),
+    (("demo_throw", "carry", "demo_throw"),
+     r"task 'demo_throw' starts with .*surface='palm'.*, but the previous step ends with "
+     r".*surface='top'"),
+])
+def test_a_bad_sequence_is_refused_by_name(steps, pattern):
+    from dynmanip_core.model import Carry
+    lib = _with_sequence(*[Carry(theta=0.0, duration=1.0) if s == "carry" else s
+                           for s in steps])
+    with pytest.raises(ValueError, match=pattern):
+        plan(lib, "trial", cache=False)

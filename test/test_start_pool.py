@@ -66,34 +66,36 @@ def test_bad_workers_are_refused_by_name(library, bad):
         plan(library, "throw", cache=False, workers=bad)
 
 
-def _spec(library, name="throw", options=None):
+def _jobs(library, name="throw", options=None):
+    """The pool's jobs for the first two starts of task ``name``."""
     task = library.tasks[name]
     obj = library.objects[task.object]
     problem, _ = make_problems(library.arm, obj, task, None)
-    starts = initial_guesses(problem, n_random=0)[:2]
-    return pickle.dumps((library.arm, obj, task, options)), starts
+    spec = pickle.dumps((library.arm, obj, task, options))
+    return [(spec, i, kind, z0) for i, (kind, z0) in
+            enumerate(initial_guesses(problem, n_random=0)[:2])]
 
 
 def test_a_helpers_bad_request_error_keeps_its_type(library):
-    spec, starts = _spec(library, options={"no_such_option": 1.0})
+    jobs = _jobs(library, options={"no_such_option": 1.0})
     helper = _ready_helper()
 
     def local(i):
         time.sleep(1.0)  # the helper gets the other start meanwhile, and fails at once
         return {"start": i}
     with pytest.raises(ValueError, match="unknown planner option 'no_such_option'"):
-        POOL.run(local, spec, starts, 2)
+        POOL.run_jobs(local, jobs, 2)
     # the helper answered: it serves on, the same process
-    spec, starts = _spec(library)
-    runs = POOL.run(lambda i: (time.sleep(1.0), {"start": i, "local": True})[1], spec,
-                    starts, 2)
+    jobs = _jobs(library)
+    runs = POOL.run_jobs(lambda i: (time.sleep(1.0), {"start": i, "local": True})[1],
+                         jobs, 2)
     assert POOL.ensure(1)[0] is helper
     assert [r["start"] for r in runs] == [0, 1]
     assert sum("local" not in r for r in runs) == 1  # the helper solved one of them
 
 
 def test_a_helper_that_dies_is_reported_and_replaced(library):
-    spec, starts = _spec(library, "rolling_throw")  # a start takes seconds
+    jobs = _jobs(library, "rolling_throw")  # a start takes seconds
     helper = _ready_helper()
 
     def local(i):
@@ -102,13 +104,13 @@ def test_a_helper_that_dies_is_reported_and_replaced(library):
         time.sleep(0.5)
         return {"start": i}
     with pytest.raises(StartPoolError, match=r"died \(exit code -9\)"):
-        POOL.run(local, spec, starts, 2)
+        POOL.run_jobs(local, jobs, 2)
     assert not helper.alive()
     fresh = _ready_helper()
     assert fresh is not helper and fresh.alive()
-    spec, starts = _spec(library)
-    runs = POOL.run(lambda i: (time.sleep(1.0), {"start": i, "local": True})[1], spec,
-                    starts, 2)
+    jobs = _jobs(library)
+    runs = POOL.run_jobs(lambda i: (time.sleep(1.0), {"start": i, "local": True})[1],
+                         jobs, 2)
     assert [r["start"] for r in runs] == [0, 1]
     (theirs,) = [r for r in runs if "local" not in r]  # the new helper solved one of them
     assert isinstance(theirs["feasible"], bool) and theirs["kind"] == "shaped"
