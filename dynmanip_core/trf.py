@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import get_lapack_funcs
-from scipy.linalg.lapack import _compute_lwork
 from scipy.optimize import OptimizeResult
 
 from .compiled import kernels
@@ -40,8 +39,13 @@ class _SVD:
     def __init__(self, a):
         self.gesdd, gesdd_lwork = get_lapack_funcs(("gesdd", "gesdd_lwork"), (a,),
                                                    ilp64="preferred")
-        self.lwork = _compute_lwork(gesdd_lwork, a.shape[0], a.shape[1], compute_uv=True,
-                                    full_matrices=False)
+        # LAPACK's optimal workspace, as scipy.linalg.svd asks for it (its private
+        # _compute_lwork: for double precision, the returned float as an int)
+        work, info = gesdd_lwork(a.shape[0], a.shape[1], compute_uv=True,
+                                 full_matrices=False)
+        if info != 0:
+            raise ValueError(f"gesdd's workspace query failed (info {info})")
+        self.lwork = int(np.real(work))
 
     def __call__(self, a):
         if not np.isfinite(a).all():
