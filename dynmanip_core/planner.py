@@ -520,7 +520,8 @@ def _plan_tasks(library, tasks, progress, n_random, options, workers) -> list[Pl
     task's last start while another task has starts left.  Each plan is the one
     :func:`plan_task` gives the task alone, to the last bit; its ``time`` is then the sum
     of its starts' times, not a wall time of its own.  ``progress`` sees each start's record
-    (with ``task``, the task's name) task by task, in start order."""
+    (with ``task``, the task's name) in the order of the queue: the first batch of each task
+    in turn, each in start order, then the retry batches of those with no feasible start."""
     t_start = time.perf_counter()
     work = [_MultiStart(library, task, options, n_random) for task in tasks]
     while True:
