@@ -522,8 +522,8 @@ def _plan_tasks(library, tasks, progress, n_random, options, workers) -> list[Pl
     of its starts' times, not a wall time of its own.  ``progress`` sees each start's record
     (with ``task``, the task's name) in the order of the queue: the first batch of each task
     in turn, each in start order, then the retry batches of those with no feasible start."""
-    t_start = time.perf_counter()
     work = [_MultiStart(library, task, options, n_random) for task in tasks]
+    t_start = time.perf_counter()  # the starts' time, as docs/plan-file.md gives it
     while True:
         jobs = [(k, i) for k, ms in enumerate(work) for i in ms.pending]
         if not jobs:
