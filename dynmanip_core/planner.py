@@ -451,7 +451,8 @@ def make_problems(arm, obj, task: Task, options: dict | None):
 
 
 def run_start(problem: ManipulationProblem, relaxed, i: int, kind: str, z0) -> dict:
-    """Start i of a multi-start (its two stages if ``relaxed``), re-checked: its record.
+    """Start i of a multi-start (its two stages if ``relaxed``), re-checked: its record,
+    which names its task (``task``).
 
     A first stage that ends infeasible with mu at its upper bound ends the start there: the
     whole problem has every row of the relaxed one, and the relaxed one could not be met even
@@ -478,8 +479,8 @@ def run_start(problem: ManipulationProblem, relaxed, i: int, kind: str, z0) -> d
     else:
         run = solve_start(problem, z0)
     chk = recheck(problem, run["z"])
-    run.update(start=i, kind=kind, check=chk, feasible=chk["feasible"],
-               mu=float(problem.unpack(run["z"])[2]))
+    run.update(task=problem.task.name, start=i, kind=kind, check=chk,
+               feasible=chk["feasible"], mu=float(problem.unpack(run["z"])[2]))
     return run
 
 
@@ -534,20 +535,15 @@ def _plan_tasks(library, tasks, progress, n_random, options, workers) -> list[Pl
             ms = work[k]
             return run_start(ms.problem, ms.relaxed, i, *ms.starts[i])
 
-        shown = iter(range(len(jobs)))  # the records come in job order
-
-        def show(run):
-            run["task"] = work[jobs[next(shown)][0]].task.name
-            if progress is not None:
-                progress(run)
         if workers > 1 and len(jobs) > 1:
             runs = run_jobs(solve, [(work[k].spec, i, *work[k].starts[i]) for k, i in jobs],
-                            workers, show)
+                            workers, progress)
         else:
             runs = []
             for j in range(len(jobs)):
                 runs.append(solve(j))
-                show(runs[-1])
+                if progress is not None:
+                    progress(runs[-1])
         for (k, _), run in zip(jobs, runs):
             work[k].runs.append(run)
         for ms in work:
@@ -957,7 +953,7 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
         gc = p.goal["contact"]
         contact = Contact(surface=gc["surface"], s=gc["s"], edge=gc["edge"])
         goal = p.goal
-    plans = [plans[i] for i in sorted(plans)]
+    primitives = [plans[i] for i in sorted(plans)]
     arm_traj = ArmTrajectory(*[np.concatenate([c[k] for c in arm_chunks]) for k in range(5)],
                              phase=sum((c[5] for c in arm_chunks), []))
     # object samples may overlap at phase joints; keep increasing times
@@ -970,14 +966,15 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
     goal = dict(goal)
     goal["settle_after"] = t_offset
     return Plan(task=seq.name, success=True,
-                message=f"planned {len(plans)} primitives and "
-                        f"{len(parts) - len(plans)} carries",
+                message=f"planned {len(primitives)} primitives and "
+                        f"{len(parts) - len(primitives)} carries",
                 mu=float(max(mus)), phases=phases,
                 solver={"time": elapsed, "iterations": iters, "evaluations": evals,
                         "primitives": [{"task": q.task, "mu": q.mu, "time": q.solver["time"],
-                                        "iterations": q.solver["iterations"]} for q in plans]},
-                check={"feasible": all(q.check.get("feasible") for q in plans),
-                       "parts": [q.check for q in plans]},
+                                        "iterations": q.solver["iterations"]}
+                                       for q in primitives]},
+                check={"feasible": all(q.check.get("feasible") for q in primitives),
+                       "parts": [q.check for q in primitives]},
                 arm=arm_traj, object=obj_traj, spec={"sequence": seq.name,
                                                      "steps": [str(s) for s in steps]},
                 goal=goal, parts=parts)
