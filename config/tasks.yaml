@@ -142,12 +142,17 @@ tasks:
   # the same plan, about 0.5 s sooner.  An SLSQP run with a feasible iterate ends once its
   # best objective has not improved in 20 iterations (30 by default): the same plan again,
   # 10 % sooner, and as robust (bench/RESULTS.md "Stall windows per task").
+  # assumption (samples, bench/RESULTS.md "The rolling throw on 25 samples"): 25 samples per
+  # phase, not 30.  With the starts' last bits perturbed 10 of 10 runs plan within 2 % of
+  # mu 1.0 (8 of 10 at 30) and the winning start takes about 150 ms (250 at 30).  Which
+  # basin the starts find depends on the grid as much as on the starts: 22, 24, 26, 27 and
+  # 28 samples gave 0, 0, 9, 3 and 0 of 10 within 2 %, 20 gave 7.
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube
     phases: grf
     knots: 9
-    samples: 30
+    samples: 25
     objective: min_mu
     mu_max: 3.0
     initial:

@@ -39,6 +39,14 @@ from dynmanip_core.problem import PLANNER_DEFAULTS, ManipulationProblem, check_o
 from dynmanip_core.recheck import recheck
 
 LIB = load_library()
+
+
+def rolling_throw_30():
+    """The rolling throw on its former grid of 30 samples per phase (it ships with 25):
+    the starts whose stalls, caps and plateaus the tests below show were found on it."""
+    return apply_overrides(LIB.tasks["rolling_throw"], {"samples": 30})
+
+
 TASKS = sorted(LIB.tasks)
 
 RTOL = 1e-6  # |J - J_fd| <= RTOL * max(|J_fd|, 1); the analytic Jacobians agree to ~1e-7
@@ -792,7 +800,7 @@ def test_a_stalled_feasible_run_ends_with_its_best_point():
 def test_a_stalled_infeasible_run_goes_on_to_the_next_round():
     # the rolling throw's relaxed stage from start 1: SLSQP's first round makes no headway
     # on the violation; the stall ends it, the restoration and a second round follow
-    task = LIB.tasks["rolling_throw"]
+    task = rolling_throw_30()
     problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
                                   {"catch_impact": False}).add_defaults()
     z0 = initial_guesses(problem)[1][1]
@@ -828,7 +836,7 @@ def test_a_first_stage_stuck_at_mu_max_ends_its_start():
     # the rolling throw's first shaped start: its relaxed stage (no touchdown rows) ends
     # infeasible with mu at mu_max 3.0, so the whole problem is not tried from there
     from dynmanip_core.planner import make_problems, run_start
-    task = LIB.tasks["rolling_throw"]
+    task = rolling_throw_30()
     problem, relaxed = make_problems(LIB.arm, LIB.objects[task.object], task, None)
     z0 = initial_guesses(problem)[0][1]
     run = run_start(problem, relaxed, 0, "shaped", z0)
@@ -1028,7 +1036,7 @@ def test_a_stalled_restoration_ends_early():
     # the rolling throw's relaxed stage from start 0: its least squares reaches a plateau
     # (cost about 1.4e-2) within some 40 steps and would spend the rest of 200 evaluations
     # there; with restore_stall_iterations 20 it ends on the plateau, no worse
-    task = LIB.tasks["rolling_throw"]
+    task = rolling_throw_30()
     problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
                                   {"catch_impact": False}).add_defaults()
     z0 = initial_guesses(problem)[0][1]

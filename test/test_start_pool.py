@@ -19,7 +19,7 @@ import time
 import pytest
 
 from dynmanip_core.config import load_library
-from dynmanip_core.planner import initial_guesses, make_problems, plan
+from dynmanip_core.planner import apply_overrides, initial_guesses, make_problems, plan
 from dynmanip_core.start_pool import POOL, StartPoolError, check_workers
 
 CLOCK = ("time", "best_time")
@@ -66,9 +66,10 @@ def test_bad_workers_are_refused_by_name(library, bad):
         plan(library, "throw", cache=False, workers=bad)
 
 
-def _jobs(library, name="throw", options=None):
-    """The pool's jobs for the first two starts of task ``name``."""
-    task = library.tasks[name]
+def _jobs(library, name="throw", options=None, overrides=None):
+    """The pool's jobs for the first two starts of task ``name`` (its fields replaced by
+    ``overrides``, as ``plan`` takes them)."""
+    task = apply_overrides(library.tasks[name], overrides)
     obj = library.objects[task.object]
     problem, _ = make_problems(library.arm, obj, task, None)
     spec = pickle.dumps((library.arm, obj, task, options))
@@ -95,7 +96,9 @@ def test_a_helpers_bad_request_error_keeps_its_type(library):
 
 
 def test_a_helper_that_dies_is_reported_and_replaced(library):
-    jobs = _jobs(library, "rolling_throw")  # a start takes seconds
+    # on 1000 samples per phase a rolling-throw start takes seconds, so the helper is still
+    # solving when it is killed
+    jobs = _jobs(library, "rolling_throw", overrides={"samples": 1000})
     helper = _ready_helper()
 
     def local(i):
