@@ -25,6 +25,12 @@ tasks:
     end_at_rest: true
 
   # ---- The paper's four tasks (Lynch and Mason 1996, section 6) -------------------------
+  # assumption (planner option, bench/RESULTS.md "SLSQP backends"): the snatch, the roll and
+  # the demo's throw and rolling throw run SLSQP's iteration compiled (slsqp: numba).  They
+  # plan at the same mu as with scipy's routine (to 1e-6; 10 of 10 runs with the starts'
+  # last bits perturbed), 1.1 to 1.2x faster.  The throw gains nothing from it, and the
+  # rolling throw and demo_roll, whose QPs are ill-conditioned, were tuned on scipy's path
+  # and keep it (docs/design-notes.md, "Two SLSQPs").
   # Snatch (rg): "transfer an object initially at rest on a table to rest on the
   # manipulator. The manipulator accelerates into the object"; 9 knots; "the goal is any
   # statically stable configuration after the roll"; slowed down "the block is simply pushed
@@ -44,6 +50,7 @@ tasks:
     samples: 30
     objective: min_mu
     mu_max: 3.0
+    planner: {slsqp: numba}
     initial:
       theta: -1.5707963267948966
       dtheta: 0.0
@@ -110,7 +117,7 @@ tasks:
       dtheta: 0.0
       contact: {surface: top, s: 0.55, edge: 0}
     roll: {to_edge: 1}
-    planner: {stall_iterations: 10}
+    planner: {stall_iterations: 10, slsqp: numba}
     limits:
       theta_end: [-0.4, 0.4]
       durations:
@@ -202,6 +209,7 @@ tasks:
     samples: 20
     objective: min_mu
     mu_max: 3.0
+    planner: {slsqp: numba}
     initial:
       theta: -0.7
       dtheta: 0.0
@@ -283,7 +291,7 @@ tasks:
     roll: {to_edge: 2}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 3, s: 0.926, psi: -4.71238898038469}
-    planner: {restore_max_nfev: 200, restore_stall_iterations: 20}
+    planner: {restore_max_nfev: 200, restore_stall_iterations: 20, slsqp: numba}
     limits:
       durations:
         g1: [0.1, 1.5]

@@ -354,13 +354,14 @@ def warm_up():
     the roll integration's, the flight block's, the restoration's) for the array layouts it
     passes, and checks scipy's SLSQP routine: a process that plans calls it once before its
     first plan (the planner's worker process does, as it starts), so that the first plan
-    costs no more than the next.  The numba SLSQP (planner option ``slsqp: numba``) loads at
-    its first use instead (0.3 s)."""
+    costs no more than the next.  So does the numba SLSQP (planner option ``slsqp: numba``,
+    which shipped tasks use: 0.3 s from numba's cache)."""
     from . import bspline, problem, slsqp, trf
     bspline.warm_up()
     problem.warm_up()
     trf.warm_up()
     slsqp._driver_works()  # its one check of scipy's compiled SLSQP routine
+    slsqp.warm_up_numba()
 
 
 def _lookup(library: Library, name: str):
