@@ -40,6 +40,7 @@ from .compiled import kernels
 from .config import phase_keys
 from .contact import edge_contact, flush_angle, pose_on_surface, roll_bounds
 from .model import GRAVITY, Arm, CatchGoal, RigidObject, StateGoal, Task
+from .roll import RollGeometry, RollRK4
 from .slsqp import BACKENDS as SLSQP_BACKENDS  # planner option slsqp
 
 CS_H = 1e-30
@@ -387,6 +388,9 @@ class ManipulationProblem:
         self._cache = None
         self._grid = None
         self._dt_dz, self._dT_dz = {}, None  # constant derivatives of the sample times
+        # each contact phase's predecessors, in order (its start time is their durations' sum)
+        self._phases_before = {k: self.contact_phases[:i]
+                               for i, k in enumerate(self.contact_phases)}
         self.n_evaluations = 0
         self._setup_geometry()
         for k in self.phase_keys:
@@ -535,9 +539,7 @@ class ManipulationProblem:
         same at every iterate: made once per phase, shared, never written; not flagged
         read-only, which would make numba compile the kernels anew for it)."""
         start = 0.0
-        for k in self.contact_phases:
-            if k == key:
-                break
+        for k in self._phases_before[key]:
             start += dur[k]
         dt_dz = self._dt_dz.get(key)  # a phase has one grid (the roll's RK4 half-steps)
         if dt_dz is None or dt_dz.shape[0] != len(fractions):
@@ -558,7 +560,6 @@ class ManipulationProblem:
             N = (self.p - 1) * sub
             geom = None
             if self.roll is not None:
-                from .roll import RollGeometry
                 geom = RollGeometry(P=self.roll["P"], beta=self.surface.angle,
                                     vertex_B=self.roll["v_B"], rho=self.obj.rho,
                                     mass=self.obj.mass, tangent=self.surface.tangent,
@@ -595,7 +596,6 @@ class ManipulationProblem:
             self._derivatives(it)
         for key in self.contact_phases:
             if key == "roll":
-                from .roll import RollRK4
                 N, cs = grid["N"], grid["cs"]
                 t, dt_dz = self._times(key, grid["half"], dur)
                 B, vals = self._arm_values(knots, T, t)
