@@ -8,7 +8,9 @@ For each paper task (snatch, throw, roll, rolling_throw) and the composed ``demo
 plans ``--repeat`` times (default 3) and reports medians of:
 
 * one start: the wall time of the best (winning) start's ``solve_start`` (feasibility
-  restoration + SLSQP; for the demo, the sum over its primitives' best starts);
+  restoration + SLSQP; for the demo, the sum over its primitives' best starts), and, as the
+  issue's "median time of one start" may also be read, the median over every start of
+  every plan of the task;
 * the whole plan: the wall time of ``plan()`` (every start, every re-check, the plan built);
 * iterations and evaluations (one evaluation = every block and its Jacobian at one design
   vector) of the best start and of all starts;
@@ -263,6 +265,11 @@ def measure_parallel(lib, name: str, n_random, workers: int) -> dict:
             "knots": p.knots, "durations": p.durations}
 
 
+def every_start(rs) -> float:
+    """The median over every start of every plan in ``rs`` of its solve_start wall time."""
+    return median([run["time"] for r in rs for run in r["runs"]])
+
+
 def median(values):
     values = [v for v in values if v == v]  # drop NaN
     return statistics.median(values) if values else float("nan")
@@ -376,7 +383,9 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
       f"{default_starts() if args.starts is None else args.starts} seeded random ones).  "
       f"*One start* is the winning start's `solve_start` (restoration + SLSQP) in wall time, "
       f"and the CPU time from the previous start's end to its own (so including its "
-      f"re-check); *whole plan* is `plan()` (every start, its dense re-check, the plan "
+      f"re-check); *every start* is the median of `solve_start`'s wall time over all the "
+      f"starts of all the plans (the other reading of the issue's \"median time of one "
+      f"start\"); *whole plan* is `plan()` (every start, its dense re-check, the plan "
       f"record); *in evaluations* is the share of the whole plan's CPU time spent evaluating "
       f"the NLP (every block and its Jacobian at a design vector: one *evaluation*), the rest "
       f"being SLSQP, the restoration's least squares, the re-checks and the plan record.  For "
@@ -386,10 +395,11 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
     if results:
         w("### Paper tasks and the demo sequence")
         w("")
-        w("| task | phases, K, p | one start | one start, CPU | whole plan (range) | "
+        w("| task | phases, K, p | one start | one start, CPU | every start | "
+          "whole plan (range) | "
           "whole plan, CPU | in evaluations | iterations best / all | evaluations best / all "
           "| starts (feasible) | mu | paper: iterations, time (SPARC 20), mu |")
-        w("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        w("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for name, rs in results.items():
             ok = all(r["success"] for r in rs)
             if name in tasks:
@@ -410,6 +420,7 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
             share = median([r["eval_cpu"] / r["cpu"] for r in rs if r["cpu"] > 0])
             w(f"| {name} | {shape} | {fmt_time(median([r['best_time'] for r in rs]))} | "
               f"{fmt_time(median([r['best_cpu'] for r in rs]))} | "
+              f"{fmt_time(every_start(rs))} | "
               f"{fmt_time(median([r['wall'] for r in rs]))}{spread([r['wall'] for r in rs])} | "
               f"{fmt_time(median([r['cpu'] for r in rs]))} | {100 * share:.0f}% | "
               f"{fmt_num(median([r['best_iterations'] for r in rs]))} / "
@@ -440,6 +451,10 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
                 kind = "the throw" if name == "throw" else "a task with a roll"
                 w(f"| one start, {name} ({kind}) | {fmt_time(b)} | {fmt_time(target)} | "
                   f"{b / target:.2f} | {bc / target:.2f} | - | - |")
+                e = every_start(rs)
+                ec = median([run["cpu"] for r in rs for run in r["runs"]])
+                w(f"| every start (median), {name} | {fmt_time(e)} | {fmt_time(target)} | "
+                  f"{e / target:.2f} | {ec / target:.2f} | - | - |")
         for name, rs in results.items():
             wall = median([r["wall"] for r in rs])
             wc = median([r["cpu"] for r in rs])
