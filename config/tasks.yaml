@@ -28,9 +28,9 @@ tasks:
   # assumption (planner option, bench/RESULTS.md "SLSQP backends"): the snatch, the roll and
   # the demo's throw and rolling throw run SLSQP's iteration compiled (slsqp: numba).  They
   # plan at the same mu as with scipy's routine (to 1e-6; 10 of 10 runs with the starts'
-  # last bits perturbed), 1.1 to 1.2x faster.  The throw gains nothing from it, and the
-  # rolling throw and demo_roll, whose QPs are ill-conditioned, were tuned on scipy's path
-  # and keep it (docs/design-notes.md, "Two SLSQPs").
+  # last bits perturbed), up to 1.3x faster (the snatch).  The throw gains nothing from it,
+  # and the rolling throw and demo_roll, whose QPs are ill-conditioned, were tuned on
+  # scipy's path and keep it (docs/design-notes.md, "Two SLSQPs").
   # Snatch (rg): "transfer an object initially at rest on a table to rest on the
   # manipulator. The manipulator accelerates into the object"; 9 knots; "the goal is any
   # statically stable configuration after the roll"; slowed down "the block is simply pushed
