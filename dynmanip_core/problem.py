@@ -40,7 +40,7 @@ from .compiled import kernels
 from .config import phase_keys
 from .contact import edge_contact, flush_angle, pose_on_surface, roll_bounds
 from .model import GRAVITY, Arm, CatchGoal, RigidObject, StateGoal, Task
-from .roll import RollGeometry, RollRK4
+from . import roll as roll_module  # its classes looked up at use (tests patch them)
 from .slsqp import BACKENDS as SLSQP_BACKENDS  # planner option slsqp
 
 CS_H = 1e-30
@@ -560,7 +560,7 @@ class ManipulationProblem:
             N = (self.p - 1) * sub
             geom = None
             if self.roll is not None:
-                geom = RollGeometry(P=self.roll["P"], beta=self.surface.angle,
+                geom = roll_module.RollGeometry(P=self.roll["P"], beta=self.surface.angle,
                                     vertex_B=self.roll["v_B"], rho=self.obj.rho,
                                     mass=self.obj.mass, tangent=self.surface.tangent,
                                     normal=self.surface.normal)
@@ -602,7 +602,7 @@ class ManipulationProblem:
                 u = vals[:3]
                 geom = grid["geom"]
                 h = dur[key] / N
-                run = RollRK4(geom, u.T, h, (self.roll["psi0"], 0.0))
+                run = roll_module.RollRK4(geom, u.T, h, (self.roll["psi0"], 0.0))
                 y = run.y
                 st = 2 * cs
                 it["phase"][key] = _Phase({"t": t[::st], "u": u[:, ::st],
