@@ -560,10 +560,10 @@ class ManipulationProblem:
             N = (self.p - 1) * sub
             geom = None
             if self.roll is not None:
-                geom = roll_module.RollGeometry(P=self.roll["P"], beta=self.surface.angle,
-                                    vertex_B=self.roll["v_B"], rho=self.obj.rho,
-                                    mass=self.obj.mass, tangent=self.surface.tangent,
-                                    normal=self.surface.normal)
+                geom = roll_module.RollGeometry(
+                    P=self.roll["P"], beta=self.surface.angle, vertex_B=self.roll["v_B"],
+                    rho=self.obj.rho, mass=self.obj.mass, tangent=self.surface.tangent,
+                    normal=self.surface.normal)
             self._grid = {"frac": np.linspace(0.0, 1.0, self.p),
                           "half": np.linspace(0.0, 1.0, 2 * N + 1), "N": N,
                           "cs": sub // int(self.opts["roll_rows_per_sample"]), "geom": geom}
