@@ -388,9 +388,6 @@ class ManipulationProblem:
         self._cache = None
         self._grid = None
         self._dt_dz, self._dT_dz = {}, None  # constant derivatives of the sample times
-        # each contact phase's predecessors, in order (its start time is their durations' sum)
-        self._phases_before = {k: self.contact_phases[:i]
-                               for i, k in enumerate(self.contact_phases)}
         self.n_evaluations = 0
         self._setup_geometry()
         for k in self.phase_keys:
@@ -539,7 +536,9 @@ class ManipulationProblem:
         same at every iterate: made once per phase, shared, never written; not flagged
         read-only, which would make numba compile the kernels anew for it)."""
         start = 0.0
-        for k in self._phases_before[key]:
+        for k in self.contact_phases:
+            if k == key:
+                break
             start += dur[k]
         dt_dz = self._dt_dz.get(key)  # a phase has one grid (the roll's RK4 half-steps)
         if dt_dz is None or dt_dz.shape[0] != len(fractions):
