@@ -15,6 +15,13 @@ from dynmanip_ros.client import SuiteClient
 
 Client = SuiteClient
 
+# The executor refuses to execute when /joint_states is older than joint_state_timeout
+# (0.5 s in config/nodes.yaml).  The shared test host has stalled a whole process for 0.6
+# to 0.7 s (the drive's servo loop logged it), which made that refusal answer a test about
+# something else; the suites' fixtures allow 3 s.  test_ros_executor.py tests the refusal
+# itself, with the drive's servo timer stopped.
+STALL_TOLERANT = {"executor": {"joint_state_timeout": 3.0}}
+
 
 def quintic(theta0, theta1, T, t):
     """Rest-to-rest quintic: (theta, dtheta, ddtheta) at t in [0, T]."""

@@ -9,7 +9,7 @@ from rclpy.parameter import Parameter
 
 from dynmanip_core.config import load_library
 from dynmanip_ros.bringup import Bringup
-from ros_support import Client, grasp_plan
+from ros_support import STALL_TOLERANT, Client, grasp_plan
 
 pytestmark = pytest.mark.timeout(120)
 EXECUTOR = "dynmanip/executor"
@@ -22,7 +22,7 @@ def library():
 
 @pytest.fixture(scope="module")
 def suite():
-    with Bringup(nodes=("executor", "nsk_driver")) as s:
+    with Bringup(nodes=("executor", "nsk_driver"), params=STALL_TOLERANT) as s:
         client = Client(s)
         assert client.wait_for(lambda: client.joint_states, 10.0), "no /joint_states"
         yield s, client
@@ -97,6 +97,30 @@ def test_a_plan_that_does_not_start_at_the_arm_is_refused(suite, library):
     ok, msg = client.call("/executor/execute")
     assert not ok
     assert msg["error"].startswith("plan starts at theta=0.5000 rad but the arm is at 0.0000")
+
+
+def test_execute_is_refused_while_the_drive_is_silent(suite, library):
+    s, client = suite
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3))))
+    driver = s["nsk_driver"]
+    set_param(suite, "executor", "joint_state_timeout", 0.1)
+    driver.servo_timer.cancel()  # a drive that has stopped publishing /joint_states
+    try:
+        time.sleep(0.3)
+        ok, msg = client.call("/executor/execute")
+    finally:
+        driver.servo_timer.reset()
+        set_param(suite, "executor", "joint_state_timeout",
+                  STALL_TOLERANT["executor"]["joint_state_timeout"])
+    assert not ok
+    assert "/joint_states is " in msg["error"]
+    assert "s old (joint_state_timeout 0.1 s): is the drive running?" in msg["error"]
+    # the drive back, the executor serves again
+    reset(client)
+    ok, msg = client.call("/executor/execute")
+    assert ok, msg
+    assert client.wait_result(msg["run"], 10.0)["success"]
 
 
 def test_a_plan_beyond_the_motor_limits_is_refused(suite, library):

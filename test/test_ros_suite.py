@@ -15,7 +15,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 
 from dynmanip_core.config import load_library
 from dynmanip_ros.bringup import Bringup
-from ros_support import Client
+from ros_support import STALL_TOLERANT, Client
 
 PAPER_TASKS = ("snatch", "throw", "roll", "rolling_throw")
 pytestmark = [pytest.mark.timeout(300)]
@@ -28,7 +28,7 @@ def library():
 
 @pytest.fixture(scope="module")
 def suite():
-    with Bringup() as s:
+    with Bringup(params=STALL_TOLERANT) as s:
         client = Client(s)
         assert client.wait_for(lambda: client.joint_states, 10.0), "no /joint_states"
         yield s, client
