@@ -209,10 +209,8 @@ def _recording_progress(clock, runs, groups=None):
         run = dict(run, cpu=now - last["cpu"], eval_wall=ev[0] - last["eval"][0],
                    eval_cpu=ev[1] - last["eval"][1])
         last["cpu"], last["eval"] = now, ev
-        if groups is not None:  # per primitive (a sequence's come task by task)
-            if not groups or groups[-1][0]["task"] != run["task"]:
-                groups.append([])
-            groups[-1].append(run)
+        if groups is not None:  # per primitive, by name: a primitive's retry batch runs
+            groups.setdefault(run["task"], []).append(run)  # after the others' first
         runs.append(run)
 
     def reset():
@@ -223,7 +221,7 @@ def _recording_progress(clock, runs, groups=None):
 def measure_item(lib, name: str, n_random) -> dict:
     """Plan ``name`` once; its figures."""
     runs = []  # every start, in order; for a sequence the primitives' starts concatenated
-    groups = []  # per primitive, its runs
+    groups = {}  # per primitive (its task's name), its runs
     kw = {} if n_random is None else {"n_random": n_random}
     with EvaluationClock() as clock:
         progress, reset = _recording_progress(clock, runs, groups)
@@ -235,7 +233,7 @@ def measure_item(lib, name: str, n_random) -> dict:
     if not runs:
         raise RuntimeError(f"plan({name!r}) returned without running a start (memoised?); "
                            f"the figures would be meaningless")
-    bests = [best_of(g) for g in groups]
+    bests = [best_of(g) for g in groups.values()]
     ok = p.success and all(b is not None for b in bests)
 
     def best_sum(key):
