@@ -4,7 +4,9 @@ owns one, between its own markers)."""
 from __future__ import annotations
 
 import os
+import statistics
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -17,6 +19,35 @@ def isolate_ros() -> None:
         sys.path.insert(0, str(ROOT))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", str(110 + os.getpid() % 100))
+
+
+def host_probe(repeat: int = 9) -> float:
+    """Median wall time (s) of a fixed workload that does not depend on this project's code:
+    40 SVDs of one 500 x 13 matrix (LAPACK's gesdd, as the planner's restoration calls it,
+    BLAS on one thread) and a 100 000-step Python loop (the interpreter, as the planner's
+    glue).  Sampled beside a benchmark it says how fast the shared host was then: two runs'
+    times compare after each is divided by its own probe."""
+    import numpy as np
+    from scipy.linalg import svd
+    from threadpoolctl import threadpool_limits
+
+    a = np.random.default_rng(0).standard_normal((500, 13))
+
+    def work():
+        for _ in range(40):
+            svd(a, full_matrices=False, check_finite=False)
+        s = 0.0
+        for i in range(100_000):
+            s += i * 0.5
+        return s
+    times = []
+    with threadpool_limits(limits=1, user_api="blas"):
+        work()
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            work()
+            times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def log(*a) -> None:

@@ -24,6 +24,10 @@ Scaling: the time per start and per evaluation as the knots vary 7..15 and the s
 phase 20..100, for the throw (gf) and the roll (grg) tasks (``apply_overrides`` on
 ``knots`` / ``samples``; the task-shaped starts only; ``--scaling-repeat`` runs, default 1).
 
+Host probe: a fixed workload independent of this code (``bench_common.host_probe``), timed
+before each task's plans and at the end, so that runs on the shared host, whose speed drifts,
+can be compared (each run's times divided by its own probe).
+
 BLAS threads: the first task-shaped start of the throw and the roll, each in a fresh process,
 with the BLAS thread pool as inherited and limited to one thread (OPENBLAS_NUM_THREADS=1).
 
@@ -53,7 +57,7 @@ import scipy
 from dynmanip_core.config import load_library
 from dynmanip_core.planner import apply_overrides, plan, plan_task
 from dynmanip_core.problem import ManipulationProblem
-from bench_common import write_section  # bench/, beside this script
+from bench_common import host_probe, write_section  # bench/, beside this script
 
 REPO = Path(__file__).resolve().parent.parent
 BEGIN, END = "<!-- planner:begin -->", "<!-- planner:end -->"
@@ -375,6 +379,15 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
       f"summed over its threads: BLAS threads that spin while they wait can make them "
       f"exceed wall time (see *BLAS threads* below).")
     w("")
+    pr = info.get("probes") or []
+    if pr:
+        w(f"Host probe (`bench_common.host_probe`: a fixed workload independent of this code, "
+          f"40 SVDs of a 500 x 13 matrix and a 100 000-step Python loop, median of 9): "
+          f"{fmt_time(median(pr))} (median of {len(pr)} samples, before each task's plans "
+          f"and at the end; {fmt_time(min(pr))} to {fmt_time(max(pr))}).  The shared host's "
+          f"speed drifts by tens of percent within an hour: to compare two runs, divide each "
+          f"one's times by its own probe.")
+        w("")
     cmd = "python bench/bench_planner.py " + " ".join(args.argv)
     w(f"Command: `{cmd.strip()}`.  Medians over {args.repeat} plan(s) per task, each "
       f"with the default starts (task-shaped guesses plus "
@@ -434,9 +447,11 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
           "SPARC 20 (1994) and its own implementation (CFSQP), so the last column compares "
           "machines as much as methods.")
         w("")
-        w("| figure | measured (median) | target | ratio | ratio on CPU time | paper | "
-          "paper / measured |")
-        w("|---|---|---|---|---|---|---|")
+        w("*Fastest* is the least of the runs (the host's noise only ever adds time).")
+        w("")
+        w("| figure | measured (median) | fastest | target | ratio | ratio on CPU time | "
+          "paper | paper / measured |")
+        w("|---|---|---|---|---|---|---|---|")
         for name, rs in results.items():
             if name not in tasks:
                 continue
@@ -447,11 +462,12 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
             bc = median([r["best_cpu"] for r in rs])
             if target is not None:
                 kind = "the throw" if name == "throw" else "a task with a roll"
-                w(f"| one start, {name} ({kind}) | {fmt_time(b)} | {fmt_time(target)} | "
-                  f"{b / target:.2f} | {bc / target:.2f} | - | - |")
+                fastest = min(r["best_time"] for r in rs)
+                w(f"| one start, {name} ({kind}) | {fmt_time(b)} | {fmt_time(fastest)} | "
+                  f"{fmt_time(target)} | {b / target:.2f} | {bc / target:.2f} | - | - |")
                 e = every_start(rs)
                 ec = median([run["cpu"] for r in rs for run in r["runs"]])
-                w(f"| every start (median), {name} | {fmt_time(e)} | {fmt_time(target)} | "
+                w(f"| every start (median), {name} | {fmt_time(e)} | - | {fmt_time(target)} | "
                   f"{e / target:.2f} | {ec / target:.2f} | - | - |")
         for name, rs in results.items():
             wall = median([r["wall"] for r in rs])
@@ -459,15 +475,17 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
             paper = PAPER.get(name)
             pt = "-" if paper is None else f"{paper['time']:.0f} s"
             sp = "-" if paper is None else f"{paper['time'] / wall:.1f}x"
-            w(f"| whole plan, {name} | {fmt_time(wall)} | {fmt_time(TARGET_PLAN)} | "
-              f"{wall / TARGET_PLAN:.2f} | {wc / TARGET_PLAN:.2f} | {pt} | {sp} |")
+            fastest = min(r["wall"] for r in rs)
+            w(f"| whole plan, {name} | {fmt_time(wall)} | {fmt_time(fastest)} | "
+              f"{fmt_time(TARGET_PLAN)} | {wall / TARGET_PLAN:.2f} | {wc / TARGET_PLAN:.2f} | "
+              f"{pt} | {sp} |")
         for name, rs in results.items():
             paper = PAPER.get(name)
             if paper is None:
                 continue
             it = median([r["best_iterations"] for r in rs])
             ratio = "-" if not it or it != it else f"{paper['iterations'] / it:.1f}x"
-            w(f"| iterations of the winning start, {name} | {fmt_num(it)} | - | - | - | "
+            w(f"| iterations of the winning start, {name} | {fmt_num(it)} | - | - | - | - | "
               f"{paper['iterations']} | {ratio} |")
         w("")
         failures = {}
@@ -595,7 +613,10 @@ def main(argv=None) -> int:
         f"{info['scipy']}, code {info['commit']}")
     t_all = time.perf_counter()
     results = {}
+    probes = []  # the host probe before each task's plans and at the end
     for name in args.tasks:
+        probes.append(host_probe())
+        log(f"host probe {fmt_time(probes[-1])}")
         results[name] = []
         for k in range(args.repeat):
             r = measure_item(lib, name, args.starts)
@@ -638,8 +659,10 @@ def main(argv=None) -> int:
         names = [t for t in ("throw", "roll") if t in lib.tasks]
         log(f"BLAS threads: first start of {', '.join(names)}, inherited and 1 thread")
         blas = measure_blas_threads(names)
-    log(f"done in {time.perf_counter() - t_all:.0f} s")
+    probes.append(host_probe())
+    log(f"done in {time.perf_counter() - t_all:.0f} s; host probe {fmt_time(probes[-1])}")
     info["load_end"] = load_average()
+    info["probes"] = probes
     body = report(info, args, results, scaling, lib.tasks, blas, parallel)
     if args.json:
         Path(args.json).write_text(json.dumps(
