@@ -186,11 +186,17 @@ def object_to_path(obj, stamp: Time, frame_id: str, max_poses: int = 2000) -> Pa
 
 
 def path_to_samples(msg: Path) -> dict:
-    """{'t' (s from the path's stamp), 'x', 'y', 'phi' (unwrapped)} arrays of a Path."""
+    """{'t' (s from the path's stamp), 'x', 'y', 'phi' (unwrapped)} arrays of a Path;
+    ValueError when a position or an orientation is not finite."""
     base = stamp_ns(msg.header.stamp)
     t = np.array([(stamp_ns(p.header.stamp) - base) * 1e-9 for p in msg.poses])
     x = np.array([p.pose.position.x for p in msg.poses])
     y = np.array([p.pose.position.y for p in msg.poses])
+    q = np.array([(p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z,
+                   p.pose.orientation.w) for p in msg.poses])
+    for name, a in (("x", x), ("y", y), ("orientation", q)):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"path {name} holds non-finite values")
     phi = np.unwrap(np.array([quaternion_yaw(p.pose.orientation) for p in msg.poses]))
     return {"t": t, "x": x, "y": y, "phi": phi}
 

@@ -137,7 +137,10 @@ class ExecutorNode(Node):
         try:
             traj = cv.joint_trajectory_to_arm(msg, self.joint)
         except ValueError as exc:
+            # the latest message is the plan to run: the one before it is not run instead
+            # (a run in progress keeps its own trajectory)
             self.rejected_plans += 1
+            self.plan = None
             self.plan_error = f"rejected plan on /planner/trajectory: {exc}"
             self.get_logger().error(self.plan_error)
             self.diagnostics_callback()
@@ -148,15 +151,25 @@ class ExecutorNode(Node):
 
     def path_callback(self, msg):
         if msg.poses:
-            self.paths[cv.stamp_ns(msg.header.stamp)] = cv.path_to_samples(msg)
+            try:
+                samples = cv.path_to_samples(msg)
+            except ValueError as exc:
+                self.get_logger().warning(f"ignored malformed /planner/object_path: {exc}")
+                return
+            self.paths[cv.stamp_ns(msg.header.stamp)] = samples
             self._forget_old(self.paths)
 
     def plan_info_callback(self, msg):
         try:
             info = json.loads(msg.data)
+            goal = info.get("goal_pose")
+            if goal is not None and not (
+                    isinstance(goal, list) and len(goal) == 3
+                    and all(isinstance(v, (int, float)) and math.isfinite(v) for v in goal)):
+                raise ValueError(f"goal_pose {goal!r} is not 3 finite numbers (x, y, phi)")
             self.infos[int(info["stamp"])] = info
             self._forget_old(self.infos)
-        except (ValueError, KeyError, TypeError) as exc:
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
             self.get_logger().warning(f"ignored malformed /planner/plan_info: {exc}")
 
     @staticmethod
@@ -266,9 +279,11 @@ class ExecutorNode(Node):
 
     def _why_not_execute(self, now):
         if self.plan is None:
+            if self.plan_error:
+                return (f"no plan: the latest message was refused, {self.plan_error} "
+                        "(publish a valid plan or call /planner/plan/<task>)")
             return ("no plan: nothing received on /planner/trajectory (call "
-                    "/planner/plan/<task> first)" + (f"; {self.plan_error}"
-                                                      if self.plan_error else ""))
+                    "/planner/plan/<task> first)")
         if self.joint_state is None:
             return "no /joint_states received from the drive"
         age = now - self.joint_state[4]

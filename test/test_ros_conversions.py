@@ -105,6 +105,22 @@ def test_object_path_keeps_times_and_unwrapped_angle():
     assert np.allclose(back["phi"], phi)
 
 
+@pytest.mark.parametrize("field, message", [("x", "path x holds non-finite values"),
+                                            ("w", "path orientation holds non-finite")])
+def test_an_object_path_with_a_non_finite_pose_is_refused(field, message):
+    t = np.linspace(0.0, 1.0, 11)
+    obj = ObjectTrajectory(t=t, x=t, y=t, phi=t, dx=0 * t, dy=0 * t, dphi=0 * t,
+                           mode=["grasp"] * 11)
+    msg = cv.object_to_path(obj, Time(sec=3), "world")
+    pose = msg.poses[4].pose
+    if field == "x":
+        pose.position.x = float("nan")
+    else:
+        pose.orientation.w = float("inf")
+    with pytest.raises(ValueError, match=message):
+        cv.path_to_samples(msg)
+
+
 def test_odometry_carries_pose_twist_and_covariance():
     state = {"x": 0.1, "y": 0.2, "phi": 3.0, "dx": -1.0, "dy": 0.5, "dphi": 2.0}
     msg = cv.odometry_msg(state, Time(sec=1), "world", "object", 0.002, 0.01, 0.2, 1.0)

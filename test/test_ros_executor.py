@@ -5,9 +5,12 @@ import time
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
 from rclpy.parameter import Parameter
+from std_msgs.msg import String
 
 from dynmanip_core.config import load_library
+from dynmanip_ros import conversions as cv
 from dynmanip_ros.bringup import Bringup
 from ros_support import STALL_TOLERANT, Client, grasp_plan
 
@@ -97,6 +100,53 @@ def test_a_plan_that_does_not_start_at_the_arm_is_refused(suite, library):
     ok, msg = client.call("/executor/execute")
     assert not ok
     assert msg["error"].startswith("plan starts at theta=0.5000 rad but the arm is at 0.0000")
+
+
+def test_a_malformed_plan_message_is_refused_and_not_replaced_by_the_one_before(suite,
+                                                                               library):
+    _, client = suite
+    reset(client)
+    good = grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3)))
+    load(client, good)
+    msg = cv.arm_to_joint_trajectory(good.arm, client.joint, 500.0,
+                                     client.node.get_clock().now().to_msg(), "world")
+    msg.points[3].time_from_start = msg.points[2].time_from_start  # times not increasing
+    client.plan_pubs[0].publish(msg)
+    diag = client.wait_diag(EXECUTOR, lambda d: "time_from_start must increase strictly"
+                            in str(d[3].get("plan_error", "")), 5.0)
+    assert diag is not None, "the executor did not report the rejection"
+    ok, answer = client.call("/executor/execute")
+    assert not ok  # the plan loaded before it is not run in its place
+    assert answer["error"].startswith("no plan: the latest message was refused, rejected "
+                                      "plan on /planner/trajectory: trajectory "
+                                      "time_from_start must increase strictly")
+    # and the executor still takes and runs a valid plan
+    load(client, good)
+    ok, answer = client.call("/executor/execute")
+    assert ok, answer
+    assert client.wait_result(answer["run"], 10.0)["success"]
+
+
+@pytest.mark.parametrize("data", ['{"stamp": 5, "goal_pose": [1.0, "a", 2.0]}',
+                                  '{"stamp": 5, "goal_pose": [1.0, NaN, 2.0]}',
+                                  '{"stamp": 5, "goal_pose": [1.0, 2.0]}',
+                                  '[5]', '{"goal_pose": null}', 'not json'])
+def test_a_malformed_plan_info_is_ignored(suite, data):
+    s, _ = suite
+    executor = s["executor"]
+    executor.infos.pop(5, None)
+    executor.plan_info_callback(String(data=data))  # as the subscription would call it
+    assert 5 not in executor.infos
+
+
+def test_an_object_path_with_a_non_finite_pose_is_ignored(suite, library):
+    s, _ = suite
+    executor = s["executor"]
+    plan = grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3)))
+    msg = cv.object_to_path(plan.object, Time(sec=7), "world")
+    msg.poses[-1].pose.position.y = float("nan")
+    executor.path_callback(msg)
+    assert cv.stamp_ns(Time(sec=7)) not in executor.paths
 
 
 def test_execute_is_refused_while_the_drive_is_silent(suite, library):
