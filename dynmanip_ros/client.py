@@ -56,7 +56,10 @@ class SuiteClient:
 
     # -- recording
     def _joint_state(self, m):
-        th, dth, eff = cv.joint_state_values(m, self.joint)
+        try:
+            th, dth, eff = cv.joint_state_values(m, self.joint)
+        except ValueError:  # not the drive's (or a malformed one): not a state to record
+            return
         with self.lock:
             self.joint_states.append((cv.stamp_ns(m.header.stamp), th, dth, eff))
 

@@ -62,6 +62,20 @@ def stamp_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def check_time_field(value, field: str) -> None:
+    """ValueError naming ``field`` when a ROS Time or Duration's nanosec is not below 1e9
+    (it would read as whole extra seconds)."""
+    if not 0 <= int(value.nanosec) < 1_000_000_000:
+        raise ValueError(f"{field}.nanosec is {int(value.nanosec)}; it must be below 1e9")
+
+
+def brief(value, limit: int = 80) -> str:
+    """repr(value), cut to ``limit`` characters (a refusal that names hostile input must not
+    carry all of it into the log and every diagnostics message)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 def from_stamp(stamp, epoch_ns: int) -> float:
     """Local time (s since the node's epoch) of a ROS Time."""
     return (stamp_ns(stamp) - int(epoch_ns)) * 1e-9
@@ -133,7 +147,8 @@ def arm_to_joint_trajectory(arm: ArmTrajectory, joint: str, rate: float, stamp: 
 def joint_trajectory_to_arm(msg: JointTrajectory, joint: str) -> ArmTrajectory:
     """The arm trajectory in a planned JointTrajectory; ValueError naming what is wrong."""
     if list(msg.joint_names) != [joint]:
-        raise ValueError(f"trajectory joint_names {list(msg.joint_names)} != [{joint!r}]")
+        raise ValueError(f"trajectory joint_names {brief(list(msg.joint_names))} != "
+                         f"[{joint!r}]")
     if len(msg.points) < 2:
         raise ValueError(f"trajectory has {len(msg.points)} points; need at least 2")
     cols = {"positions": [], "velocities": [], "accelerations": [], "effort": []}
@@ -144,6 +159,7 @@ def joint_trajectory_to_arm(msg: JointTrajectory, joint: str) -> ArmTrajectory:
             if len(v) != 1:
                 raise ValueError(f"trajectory point {k}: {name} has {len(v)} values; need 1")
             col.append(v[0])
+        check_time_field(p.time_from_start, f"trajectory point {k}: time_from_start")
         t.append(duration_s(p.time_from_start))
     arr = {k: np.array(v, dtype=float) for k, v in cols.items()}
     t = np.array(t)
@@ -221,7 +237,7 @@ def msg_to_setpoint(msg: JointTrajectory, joint: str, epoch_ns: int) -> Setpoint
     """The setpoint in a command message; ValueError naming what is malformed."""
     names = list(msg.joint_names)
     if names != [joint]:
-        raise ValueError(f"joint_names {names} != [{joint!r}]")
+        raise ValueError(f"joint_names {brief(names)} != [{joint!r}]")
     if len(msg.points) != 1:
         raise ValueError(f"{len(msg.points)} points; a command carries exactly 1")
     p = msg.points[0]
@@ -236,6 +252,8 @@ def msg_to_setpoint(msg: JointTrajectory, joint: str, epoch_ns: int) -> Setpoint
     if stamp_ns(msg.header.stamp) == 0:
         raise ValueError("header.stamp is zero; a command must be stamped with the time it "
                          "applies")
+    check_time_field(msg.header.stamp, "header.stamp")
+    check_time_field(p.time_from_start, "time_from_start")
     t = from_stamp(msg.header.stamp, epoch_ns) + duration_s(p.time_from_start)
     return Setpoint(t, values["positions"], values["velocities"], values["accelerations"],
                     values["effort"])
@@ -256,14 +274,23 @@ def joint_state_msg(joint: str, stamp: Time, theta: float, dtheta: float,
 
 
 def joint_state_values(msg: JointState, joint: str):
-    """(theta, dtheta, effort) of ``joint`` in a JointState; ValueError if absent."""
+    """(theta, dtheta, effort) of ``joint`` in a JointState (effort NaN when the message has
+    none); ValueError when the joint, its position or its velocity is absent or not
+    finite."""
     names = list(msg.name)
     if joint not in names:
-        raise ValueError(f"joint {joint!r} not in JointState names {names}")
+        raise ValueError(f"joint {joint!r} not in JointState names {brief(names)}")
     k = names.index(joint)
-    vel = msg.velocity[k] if len(msg.velocity) > k else 0.0
-    eff = msg.effort[k] if len(msg.effort) > k else float("nan")
-    return float(msg.position[k]), float(vel), float(eff)
+    if len(msg.position) <= k or len(msg.velocity) <= k:
+        raise ValueError(f"JointState has {len(msg.position)} positions and "
+                         f"{len(msg.velocity)} velocities for {len(names)} names; joint "
+                         f"{joint!r} needs both")
+    theta, vel = float(msg.position[k]), float(msg.velocity[k])
+    if not (math.isfinite(theta) and math.isfinite(vel)):
+        raise ValueError(f"joint {joint!r}: position {theta} and velocity {vel} must be "
+                         f"finite")
+    eff = float(msg.effort[k]) if len(msg.effort) > k else float("nan")
+    return theta, vel, eff
 
 
 def odometry_msg(state: dict, stamp: Time, frame_id: str, child_frame_id: str,

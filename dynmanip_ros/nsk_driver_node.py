@@ -73,7 +73,11 @@ def first_task(library, name: str) -> Task:
     raise ValueError(f"sequence {name!r} has no task step")
 
 
-CHUNK = 0.02  # s of simulated time per servo timer call at most
+CHUNK = 0.02  # s of simulated time per servo timer call at most (timer_period's upper bound)
+# a setpoint whose speed, effort or acceleration exceeds this many times the motor's speed
+# limit, its peak torque or the bare arm's acceleration at peak torque is refused: a plan
+# that passes the executor's limit check stays well inside (its feed-forward within 2 %)
+COMMAND_SLACK = 1.5
 
 SCALES = ("inertia_scale", "viscous_scale", "coulomb_scale", "torque_lag_scale",
           "peak_torque_scale")
@@ -100,12 +104,14 @@ class NskDriverNode(Node):
         self.sim = None
         self.sim_running = False  # the object waits, as placed, for the first motion
         self.sim_args = None
-        self.sim_error = ""
+        self.sim_error = ""  # why the object's simulation stopped (it stays frozen till a reset)
         self.stream_start = math.inf
         self.task_name = ""
         # simulation time, s since epoch, on the servo grid of absolute time (the executor
         # starts every run on it, so a plan meets the servo steps in the same phase each run)
         self.t = cv.on_grid(self._now(), self.epoch_ns, self.dt)
+        self.reset_t = -math.inf  # when the last reset took effect (setpoints before it refused)
+        self.step_error = ""
         self.buffer = SetpointBuffer(Setpoint(self.t, 0.0, 0.0, 0.0, 0.0))
         self.mode = "hold"  # hold | stream | fault_brake | fault_hold
         self.brake = None
@@ -150,6 +156,8 @@ class NskDriverNode(Node):
                 and value not in self.library.sequences:
             return (f"initial_task {value!r} is not a task or sequence of config/tasks.yaml; "
                     f"known: {', '.join(sorted(self.library.tasks))}")
+        if name == "mu_true" and not value > 0:
+            return f"mu_true must be > 0 (the object's true friction coefficient), got {value}"
         return None
 
     def _params_changed(self, names):
@@ -182,14 +190,26 @@ class NskDriverNode(Node):
             if not lo <= sp.theta <= hi:
                 raise ValueError(f"position {sp.theta:.4f} rad outside the joint limits "
                                  f"[{lo}, {hi}]")
+            motor = self.arm.motor
+            for what, value, limit, unit in (
+                    ("velocity", sp.dtheta, motor.max_speed, "rad/s"),
+                    ("effort", sp.effort, motor.peak_torque, "N m"),
+                    ("acceleration", sp.ddtheta, motor.peak_torque / self.arm.inertia,
+                     "rad/s^2")):
+                if abs(value) > COMMAND_SLACK * limit:
+                    raise ValueError(f"{what} {value:.4g} {unit} beyond {COMMAND_SLACK:g} x the "
+                                     f"motor's {limit:.4g} {unit}")
             if sp.t > self.t + 10.0:
                 raise ValueError(f"stamped {sp.t - self.t:.1f} s ahead of the drive's clock "
                                  "(more than 10 s)")
             if sp.t < self.t - 1.0:
                 raise ValueError(f"stamped {self.t - sp.t:.1f} s in the past")
+            if sp.t < self.reset_t:
+                raise ValueError(f"stamped {self.reset_t - sp.t:.3f} s before the last reset "
+                                 f"(a setpoint of the stream before it)")
         except ValueError as exc:
             self.counts["rejected"] += 1
-            self.last_rejection = str(exc)
+            self.last_rejection = str(exc)[:300]
             self.get_logger().warning(f"rejected setpoint: {exc}", throttle_duration_sec=1.0)
             return
         if self.mode == "fault_brake" or (self.mode == "fault_hold" and sp.t < self.t):
@@ -230,7 +250,15 @@ class NskDriverNode(Node):
         n = 0
         n_max = max(int(CHUNK / self.dt), 1)
         while self.t + self.dt <= now and n < n_max:
-            self._step()
+            try:
+                self._step()
+            except (ValueError, ArithmeticError, RuntimeError) as exc:
+                # never let a step take the node down: fault, say why; a reset recovers
+                self.step_error = f"servo step failed at t={self.t:.3f} s: {exc}"
+                self.get_logger().error(self.step_error, throttle_duration_sec=1.0)
+                self.t += self.dt
+                self.mode = "fault_hold"
+                self.fault = self.step_error
             n += 1
         self.counts["steps"] += n
         self.counts["max_steps_per_tick"] = max(self.counts["max_steps_per_tick"], n)
@@ -263,8 +291,8 @@ class NskDriverNode(Node):
                 else:
                     self._start_fault_brake(t0, newest)
                     sp = self.brake.sample(0.0)
-        if self.sim is not None and not self.sim_running and self.mode == "stream" \
-                and t0 >= self.stream_start:
+        if self.sim is not None and not self.sim_running and not self.sim_error \
+                and self.mode == "stream" and t0 >= self.stream_start:
             self._start_object(t0)
         for ta, tb in zip([t0] + cuts, cuts + [t]):
             if ta > t0:
@@ -303,9 +331,14 @@ class NskDriverNode(Node):
         describes, e.g. the snatch's shelf, which the simulator does not model): its
         simulation begins from the initial contact with the arm's state at t0."""
         cls, obj, mu_true, contact = self.sim_args
-        self.sim = cls(self.arm, obj, mu_true, contact, self.motor.theta, self.motor.dtheta,
-                       t0=t0, world_surfaces=self._world_surfaces(),
-                       max_substep=self.p["object_substep"])
+        try:
+            self.sim = cls(self.arm, obj, mu_true, contact, self.motor.theta,
+                           self.motor.dtheta, t0=t0, world_surfaces=self._world_surfaces(),
+                           max_substep=self.p["object_substep"])
+        except (RuntimeError, ValueError, ArithmeticError) as exc:
+            self.sim_error = f"object simulation could not start at t={t0:.3f} s: {exc}"
+            self.get_logger().error(self.sim_error)
+            return
         self.sim_running = True
 
     def _start_fault_brake(self, t, newest):
@@ -361,7 +394,10 @@ class NskDriverNode(Node):
     def diagnostics_callback(self):
         c = self.counts
         received = max(c["received"] - c["rejected"], 1)
-        if self.mode in ("fault_brake", "fault_hold"):
+        if not (math.isfinite(self.motor.theta) and math.isfinite(self.motor.dtheta)):
+            level, message = "error", (f"arm state not finite (theta {self.motor.theta}, "
+                                       f"dtheta {self.motor.dtheta}); reset the drive")
+        elif self.mode in ("fault_brake", "fault_hold"):
             level, message = "error", f"FAULT: {self.fault}"
         elif self.sim_error:
             level, message = "error", self.sim_error
@@ -388,6 +424,7 @@ class NskDriverNode(Node):
             "max_steps_per_tick": c["max_steps_per_tick"], "skipped_time": c["skipped_time"],
             "max_behind": c["max_behind"],
             "task": self.task_name, "mu_true": self.p["mu_true"],
+            "object_error": self.sim_error,
             "object_mode": str(self.sim.mode) if self.sim is not None else "",
             "object_surface": str(self.sim.surface) if self.sim is not None else "",
         }
@@ -419,11 +456,12 @@ class NskDriverNode(Node):
         task = first_task(self.library, name)
         obj = self.library.objects[task.object]
         th0, dth0 = float(task.initial_theta), float(task.initial_dtheta)
-        self.arm = true_arm(self.library.arm, self.p.values)
-        self.sim_args = (ObjectSimulator, obj, self.p["mu_true"], task.contact)
-        sim = ObjectSimulator(self.arm, obj, self.p["mu_true"], task.contact, th0, dth0,
+        arm = true_arm(self.library.arm, self.p.values)
+        sim = ObjectSimulator(arm, obj, self.p["mu_true"], task.contact, th0, dth0,
                               t0=self.t, world_surfaces=self._world_surfaces(),
-                              max_substep=self.p["object_substep"])
+                              max_substep=self.p["object_substep"])  # may refuse: then
+        self.arm = arm  # nothing has changed
+        self.sim_args = (ObjectSimulator, obj, self.p["mu_true"], task.contact)
         self.sim = sim
         self.sim_running = False
         self.sim_error = ""
@@ -432,6 +470,8 @@ class NskDriverNode(Node):
         self.buffer.clear(Setpoint(self.t, th0, dth0, 0.0, 0.0))
         self.mode = "hold"
         self.fault = ""
+        self.step_error = ""
+        self.reset_t = self.t
         self.brake = None
         self.peak_torque_seen = 0.0
         self.margins.clear()

@@ -151,8 +151,8 @@ NSK_DRIVER = COMMON + [
     ParamSpec("servo_rate", float, "fixed step rate of the servo loop and simulation, Hz",
               (500.0, 20000.0), read_only=True),
     ParamSpec("timer_period", float, "period of the timer that advances the servo loop to "
-              "the clock, s (each firing runs as many fixed steps as are due)",
-              (0.0002, 0.05)),
+              "the clock, s (each firing runs as many fixed steps as are due, 20 ms at "
+              "most)", (0.0002, 0.02)),
     ParamSpec("max_catch_up", float, "after a stall longer than this the simulation skips "
               "ahead instead of replaying it, s", (0.01, 10.0)),
     ParamSpec("kp", float, "servo position gain, N m/rad", (0.0, 1e6)),
@@ -222,6 +222,11 @@ def check_file(config_dir) -> list:
     return problems
 
 
+SIM_TIME_REFUSAL = ("dynmanip's nodes run on the wall clock (the simulated drive steps its "
+                    "servo loop to it, and stamps every setpoint and state by it); simulated "
+                    "time is not supported")
+
+
 class ParamCache:
     """Declares a table of parameters on ``node`` and keeps their accepted values.
 
@@ -249,6 +254,8 @@ class ParamCache:
                 raise ValueError(f"{source}: {node.get_name()}.ros__parameters.{spec.name}: "
                                  f"missing ({spec.description})")
             self.declare(spec, defaults[spec.name], source)
+        if node.has_parameter("use_sim_time") and node.get_parameter("use_sim_time").value:
+            raise ValueError(f"{node.get_name()}: use_sim_time is true; {SIM_TIME_REFUSAL}")
         node.add_on_set_parameters_callback(self._validate_callback)
         node.add_post_set_parameters_callback(self._post_set_callback)
 
@@ -282,6 +289,9 @@ class ParamCache:
 
     def _validate_callback(self, params):
         for p in params:
+            if p.name == "use_sim_time" and p.value is True:
+                return SetParametersResult(successful=False,
+                                           reason=f"use_sim_time: {SIM_TIME_REFUSAL}")
             spec = self.specs.get(p.name)
             if spec is None:
                 continue

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import threading
 import time
 import traceback
@@ -105,6 +106,24 @@ def override_specs(library, task) -> list:
     return widened
 
 
+def plan_dir_problem(value: str):
+    """Why ``value`` cannot be the folder plans are saved in (it, or the nearest folder above
+    it that exists, must be a writable folder), or None.  Empty: plans are not saved."""
+    if not value:
+        return None
+    path = Path(value).expanduser()
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"{str(probe)!r} is not a folder, so {str(path)!r} cannot be one"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"{str(probe)!r} is not writable"
+    return None
+
+
 class PlannerNode(Node):
     """Plans tasks on request and publishes the plans."""
 
@@ -115,7 +134,10 @@ class PlannerNode(Node):
         self.overridable = {}  # parameter name -> (task name, field path, config value)
         self.p = ParamCache(self, [s for s in PLANNER if s.name != "config_dir"],
                             load_node_defaults("planner", self.config_dir),
-                            extra_check=self._check_param)
+                            extra_check=self._check_param, on_change=self._params_changed)
+        reason = plan_dir_problem(self.p["plan_dir"])
+        if reason:
+            raise ValueError(f"planner: plan_dir: {reason}")
         for task in self.library.tasks.values():
             for spec, path, value in override_specs(self.library, task):
                 self.overridable[spec.name] = (task.name, path, value)
@@ -161,19 +183,36 @@ class PlannerNode(Node):
         return out
 
     def _check_param(self, name, value):
+        if name == "plan_dir":
+            reason = plan_dir_problem(value)
+            return f"plan_dir: {reason}" if reason else None
         if name not in self.overridable or name not in self.p.values:
             return None
         task_name = self.overridable[name][0]
+        from dynmanip_core.planner import apply_overrides
+        from dynmanip_core.problem import ManipulationProblem
         try:
-            from dynmanip_core.planner import apply_overrides
-        except ImportError:
-            return None
-        try:
-            apply_overrides(self.library.tasks[task_name],
-                            self._overrides(task_name, (name, value)))
+            task = apply_overrides(self.library.tasks[task_name],
+                                   self._overrides(task_name, (name, value)))
+            # the task's geometry as the planner will set it up (contact spans, roll range)
+            ManipulationProblem(self.library.arm, self.library.objects[task.object], task)
         except (ValueError, KeyError, TypeError) as exc:
-            return f"{name}: {exc}"
+            msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+            return f"{name}: {msg}"
         return None
+
+    def _step_overrides(self, name) -> dict:
+        """For a sequence: its steps' task overrides, {task: overrides}, which its plan does
+        not apply (each step starts where the carry before it ends, as the config says)."""
+        if name not in self.library.sequences:
+            return {}
+        steps = [s for s in self.library.sequences[name].steps if isinstance(s, str)]
+        return {t: o for t in dict.fromkeys(steps) if (o := self._overrides(t))}
+
+    def _params_changed(self, names):
+        if "diagnostics_period" in names:
+            self.diag_timer.timer_period_ns = int(self.p["diagnostics_period"] * 1e9)
+            self.diag_timer.reset()
 
     # ------------------------------------------------------------------ planning
     async def plan_callback(self, name, request, response):
@@ -274,10 +313,18 @@ class PlannerNode(Node):
         info = self._publish(name, result, stamp)
         self.counts["plans"] += 1
         self.last = {"task": name, "success": True, "mu": result.mu, "plan_time": elapsed}
-        plan_file = None
+        plan_file, saved = None, {}
         if self.p["plan_dir"]:
-            plan_file = str(result.save(Path(self.p["plan_dir"]).expanduser() / f"{name}.json"))
-        return self._answer(response, True, {
+            try:
+                plan_file = str(result.save(Path(self.p["plan_dir"]).expanduser()
+                                            / f"{name}.json"))
+            except OSError as exc:  # planned and published all the same: say so
+                saved = {"plan_file_error": f"not saved to plan_dir: {exc}"}
+                self.get_logger().error(f"plan of {name!r} {saved['plan_file_error']}")
+        ignored = self._step_overrides(name)
+        if ignored:
+            saved["step_overrides_not_applied"] = ignored
+        return self._answer(response, True, {**saved,
             **figures, "success": True, "mu": result.mu, "duration": result.arm.duration,
             "points": info["points"], "stamp": info["stamp"], "goal_pose": info["goal_pose"],
             "phases": info["phases"], "worst_violation": (result.check or {}).get("worst"),

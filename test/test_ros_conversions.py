@@ -1,6 +1,7 @@
 """dynmanip_ros.conversions: messages <-> core records, round trips and refusals (no ROS
 graph: messages are plain Python objects)."""
 import math
+import re
 
 import numpy as np
 import pytest
@@ -68,6 +69,8 @@ def command(**kw):
     p.velocities = kw.get("velocities", [0.0])
     p.accelerations = kw.get("accelerations", [0.0])
     p.effort = kw.get("effort", [0.0])
+    if "tfs_nanosec" in kw:
+        p.time_from_start.nanosec = kw["tfs_nanosec"]
     msg.points = [p] * kw.get("n_points", 1)
     if kw.get("zero_stamp"):
         msg.header.stamp = Time()
@@ -84,6 +87,8 @@ MALFORMED = [
     (dict(n_points=0), "0 points; a command carries exactly 1"),
     (dict(n_points=2), "2 points; a command carries exactly 1"),
     (dict(zero_stamp=True), "header.stamp is zero"),
+    (dict(tfs_nanosec=3_000_000_000), "time_from_start.nanosec is 3000000000; it must be "
+                                      "below 1e9"),
 ]
 
 
@@ -92,6 +97,32 @@ def test_malformed_setpoints_are_refused_with_the_reason(kw, message):
     with pytest.raises(ValueError) as err:
         cv.msg_to_setpoint(command(**kw), "arm_joint", EPOCH)
     assert message in str(err.value)
+
+
+def test_a_stamp_whose_nanosec_is_a_second_or_more_is_refused():
+    msg = command()
+    msg.header.stamp.nanosec = 1_000_000_000
+    with pytest.raises(ValueError, match="header.stamp.nanosec is 1000000000"):
+        cv.msg_to_setpoint(msg, "arm_joint", EPOCH)
+
+
+def test_a_refusal_quotes_a_long_input_cut_short():
+    with pytest.raises(ValueError) as err:
+        cv.msg_to_setpoint(command(names=["x" * 100_000]), "arm_joint", EPOCH)
+    assert "joint_names ['xxxx" in str(err.value) and "(100004 characters)" in str(err.value)
+    assert len(str(err.value)) < 200
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(velocity=[]), "0 velocities for 1 names"),
+    (dict(position=[float("nan")]), "position nan and velocity 0.0 must be finite"),
+    (dict(name=["wrist"]), "joint 'arm_joint' not in JointState names ['wrist']")])
+def test_a_malformed_joint_state_is_refused(kw, message):
+    msg = cv.joint_state_msg("arm_joint", Time(sec=1), 0.1, 0.0, 0.0)
+    for field, value in kw.items():
+        setattr(msg, field, value)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        cv.joint_state_values(msg, "arm_joint")
 
 
 def test_object_path_keeps_times_and_unwrapped_angle():

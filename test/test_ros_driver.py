@@ -131,6 +131,14 @@ def test_malformed_setpoints_are_refused_counted_and_never_applied(suite, librar
     late = command(positions=[0.2])  # stamped a minute ago
     late.header.stamp = (client.node.get_clock().now() - rclpy_duration(60.0)).to_msg()
     bad += [far, late]
+    # finite but beyond the motor: 1.5 x its 10 rad/s, 150 N m, and the arm's 200 rad/s^2
+    for kw in (dict(velocities=[15.5]), dict(effort=[-1.7e308]), dict(accelerations=[1e9])):
+        m = command(**kw)
+        m.header.stamp = future.to_msg()
+        bad.append(m)
+    before_reset = command(positions=[0.2])  # a setpoint of a stream before the reset
+    before_reset.header.stamp = cv.to_stamp(-0.05, msg["stamp"])
+    bad.append(before_reset)
     for m in bad:
         client.command(m)
     d = client.wait_diag(DRIVER, lambda d: d[3].get("setpoints_rejected", 0)
@@ -152,6 +160,49 @@ def test_malformed_setpoints_are_refused_counted_and_never_applied(suite, librar
     assert moved is not None and moved[1] == pytest.approx(target, abs=2e-3)
     ok, msg = client.call("/nsk_driver/reset/carry")
     assert ok, msg
+
+
+def test_setpoints_beyond_the_motor_and_before_a_reset_say_why(suite):
+    s, client = suite
+    ok, msg = client.call("/nsk_driver/reset/carry")
+    assert ok
+    driver = s["nsk_driver"]
+    ahead = client.node.get_clock().now() + rclpy_duration(0.2)
+    cases = [(dict(velocities=[15.5]), "velocity 15.5 rad/s beyond 1.5 x the motor's 10 rad/s"),
+             (dict(effort=[1e6]), "effort 1e+06 N m beyond 1.5 x the motor's 150 N m"),
+             (dict(accelerations=[-1e9]), "acceleration -1e+09 rad/s^2 beyond 1.5 x")]
+    for kw, reason in cases:
+        m = command(**kw)
+        m.header.stamp = ahead.to_msg()
+        driver.command_callback(m)  # as the subscription would call it
+        assert reason in driver.last_rejection, driver.last_rejection
+    m = command(positions=[0.0])
+    m.header.stamp = cv.to_stamp(-0.05, msg["stamp"])
+    driver.command_callback(m)
+    assert "s before the last reset" in driver.last_rejection, driver.last_rejection
+
+
+def test_an_object_simulation_that_fails_stays_stopped_until_a_reset(suite, library):
+    s, client = suite
+    ok, msg = client.call("/nsk_driver/reset/carry")
+    assert ok
+    driver = s["nsk_driver"]
+
+    def fail(*args, **kwargs):
+        raise ValueError("injected")
+    traj = swing(0.0, 2.0, 0.3)
+    stream(client, traj)
+    assert client.wait_for(lambda: driver.sim_running, 5.0)
+    sim = driver.sim
+    sim.step = fail
+    d = client.wait_diag(DRIVER, lambda d: "object simulation stopped" in
+                         d[3].get("object_error", ""), 5.0)
+    assert d is not None and d[1] == "error" and "injected" in d[3]["object_error"]
+    time.sleep(0.3)
+    assert driver.sim is sim and not driver.sim_running  # frozen, not started again
+    ok, msg = client.call("/nsk_driver/reset/carry")
+    assert ok, msg
+    assert driver.sim is not sim and not driver.sim_error
 
 
 def rclpy_duration(seconds):

@@ -75,6 +75,10 @@ REFUSED = [
     ("executor", "joint_name", "other", "read-only"),
     ("nsk_driver", "kp", float("nan"), ""),
     ("nsk_driver", "mu_true", -0.1, "out of range"),
+    ("nsk_driver", "mu_true", 0.0, "mu_true must be > 0"),
+    ("nsk_driver", "timer_period", 0.03, "out of range"),  # beyond a call's 20 ms
+    ("nsk_driver", "use_sim_time", True, "simulated time is not supported"),
+    ("executor", "use_sim_time", True, "simulated time is not supported"),
     ("nsk_driver", "servo_rate", 2000.0, "read-only"),
     ("planner", "trajectory_rate", 0.0, "out of range"),
     ("planner", "plan_workers", 0, "out of range"),
@@ -83,6 +87,8 @@ REFUSED = [
     ("planner", "tasks.carry.initial_theta", 5.0, "out of range"),
     ("planner", "tasks.carry.knots", 2, "out of range"),
     ("planner", "tasks.carry.contact.s", 3.0, "out of range"),
+    # in range, but the block's edge then runs off the palm's end
+    ("planner", "tasks.carry.contact.s", 1.15, "off surface 'top'"),
 ]
 
 
@@ -99,6 +105,49 @@ def test_bad_parameter_values_are_refused(context, node_name, param, value, reas
         assert reason in results[0].reason.lower(), results[0].reason
     assert node.get_parameter(param).value == before  # node keeps serving the old value
     assert node.p[param] == before if param in node.p.values else True
+
+
+def test_a_plan_dir_that_cannot_be_a_folder_is_refused(context, tmp_path):
+    (tmp_path / "a_file").write_text("x")
+    node = make(context, "planner")
+    result = node.set_parameters([Parameter("plan_dir", value=str(tmp_path / "a_file" / "sub"))])
+    assert not result[0].successful
+    assert "is not a folder" in result[0].reason and "a_file" in result[0].reason
+    assert node.p["plan_dir"] == ""
+    ok = node.set_parameters([Parameter("plan_dir", value=str(tmp_path / "new" / "plans"))])
+    assert ok[0].successful  # a folder that can be made is fine
+
+
+def test_a_plan_that_cannot_be_saved_is_answered_and_says_so(context, tmp_path):
+    node = make(context, "planner", parameter_overrides=[
+        Parameter("plan_process", value=False), Parameter("plan_dir", value=str(tmp_path / "p"))])
+    (tmp_path / "p").write_text("now a file")  # made unusable after it was accepted
+    from std_srvs.srv import Trigger
+    import json
+    response = node._plan("carry", Trigger.Response())
+    answer = json.loads(response.message)
+    assert response.success and answer["plan_file"] is None
+    assert answer["plan_file_error"].startswith("not saved to plan_dir: ")
+
+
+def test_a_sequence_names_the_step_overrides_it_does_not_apply(context):
+    node = make(context, "planner")
+    assert node._step_overrides("demo") == {}
+    assert node.set_parameters([Parameter("tasks.demo_roll.mu_max", value=2.5)])[0].successful
+    assert node._step_overrides("demo") == {"demo_roll": {"mu_max": 2.5}}
+    assert node._step_overrides("demo_roll") == {}  # planned alone, it applies them
+
+
+def test_a_new_diagnostics_period_takes_effect(context):
+    node = make(context, "planner")
+    assert node.set_parameters([Parameter("diagnostics_period", value=0.25)])[0].successful
+    assert node.diag_timer.timer_period_ns == 250_000_000
+
+
+def test_a_node_started_on_simulated_time_is_refused(context):
+    with pytest.raises(ValueError, match="use_sim_time is true; .*simulated time is not "
+                                         "supported"):
+        make(context, "executor", parameter_overrides=[Parameter("use_sim_time", value=True)])
 
 
 def test_good_values_reach_the_node(context):
