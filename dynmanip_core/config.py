@@ -27,9 +27,12 @@ Example::
 """
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
 import os
 import re
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +43,8 @@ from .model import (Arm, CatchGoal, Carry, Contact, Library, Motor, Obstacle, Ri
                     Sequence, StateGoal, Surface, Task, World)
 
 __all__ = ["ConfigError", "load_library", "load_arm", "load_objects", "load_tasks",
-           "load_world", "phase_keys", "FILES"]
+           "load_world", "phase_keys", "FILES", "check_planner_option", "check_task",
+           "checked_against"]
 
 FILES = {"arm": "arm.yaml", "objects": "objects.yaml", "tasks": "tasks.yaml",
          "world": "world.yaml"}
@@ -77,6 +81,15 @@ class _UniqueKeyLoader(yaml.SafeLoader):
 def _construct_unique_mapping(loader, node, deep=False):
     seen = {}
     for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            raise yaml.constructor.ConstructorError(
+                None, None, "merge keys (<<) are not supported: write the keys out",
+                key_node.start_mark)
+        if not isinstance(key_node, yaml.ScalarNode):
+            kind = "a list" if isinstance(key_node, yaml.SequenceNode) else "a mapping"
+            raise yaml.constructor.ConstructorError(
+                None, None, f"a mapping key must be a plain value (a name or a number), got "
+                            f"{kind} (a complex key, '? ...')", key_node.start_mark)
         key = loader.construct_object(key_node, deep=deep)
         if key in seen:
             raise yaml.constructor.ConstructorError(
@@ -114,9 +127,19 @@ class _Source:
         """Parse the file; return the document, a mapping that has ``top_key`` (or all of
         the keys in a tuple) and no other key."""
         try:
-            text = self.path.read_text(encoding="utf-8")
+            data = self.path.read_bytes()
         except FileNotFoundError:
             raise self.error(None, "file not found") from None
+        except IsADirectoryError:
+            raise self.error(None, "is a folder, not a YAML file") from None
+        except OSError as exc:
+            raise self.error(None, f"cannot be read: {exc.strerror or exc}") from None
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            line = data.count(b"\n", 0, exc.start) + 1
+            raise self.error(None, f"line {line}: not UTF-8 text (byte 0x{data[exc.start]:02x} "
+                                   f"at offset {exc.start}); save the file as UTF-8") from None
         try:
             doc = yaml.load(text, Loader=_UniqueKeyLoader)
         except yaml.YAMLError as exc:
@@ -179,7 +202,7 @@ def _named_mapping(src, key, value, what) -> dict:
 
 
 def _number(src, key, value, *, positive=False, nonnegative=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         hint = ""
         if isinstance(value, str) and re.fullmatch(r"[-+]?\d+(\.\d*)?[eE][-+]?\d+", value):
             hint = " (YAML reads an exponent without a decimal point as text: write e.g. 1.0e-3)"
@@ -195,7 +218,7 @@ def _number(src, key, value, *, positive=False, nonnegative=False) -> float:
 
 
 def _integer(src, key, value, *, minimum=None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
         raise src.error(key, f"expected an integer, got {_type_name(value)}")
     if minimum is not None and value < minimum:
         raise src.error(key, f"must be at least {minimum}, got {value}")
@@ -218,7 +241,7 @@ def _string(src, key, value) -> str:
 
 
 def _boolean(src, key, value) -> bool:
-    if not isinstance(value, bool):
+    if not isinstance(value, bool):  # (numpy booleans too are refused: true or false only)
         raise src.error(key, f"expected true or false, got {_type_name(value)}")
     return value
 
@@ -290,6 +313,10 @@ def load_arm(path) -> Arm:
     motor = Motor(**{k: _number(src, _join("arm.motor", k), motor_raw[k], positive=pos,
                                 nonnegative=not pos)
                      for k, pos in _MOTOR_KEYS.items()})
+    if motor.coulomb >= motor.peak_torque:
+        raise src.error("arm.motor.coulomb", f"Coulomb friction {motor.coulomb} N m is not below "
+                                             f"peak_torque {motor.peak_torque} N m: the motor "
+                                             "could not turn the arm")
     return Arm(name=name, link_inertia=link_inertia, length=length, width=width,
                theta_limits=theta_limits, surfaces=tuple(surfaces), motor=motor)
 
@@ -348,11 +375,18 @@ def load_objects(path) -> dict:
     for name, entry in _named_mapping(src, "objects", doc["objects"], "object").items():
         key = _join("objects", name)
         entry = _mapping(src, key, entry, required=("vertices", "mass", "rho"))
-        objects[name] = RigidObject(
-            name=name,
-            vertices=_polygon(src, _join(key, "vertices"), entry["vertices"]),
-            mass=_number(src, _join(key, "mass"), entry["mass"], positive=True),
-            rho=_number(src, _join(key, "rho"), entry["rho"], positive=True))
+        vertices = _polygon(src, _join(key, "vertices"), entry["vertices"])
+        mass = _number(src, _join(key, "mass"), entry["mass"], positive=True)
+        rho = _number(src, _join(key, "rho"), entry["rho"], positive=True)
+        # I = m rho^2 = integral of r^2 dm over the body, every r at most the farthest
+        # vertex's distance R from the centre of mass (the polygon is convex): rho <= R
+        reach = float(np.max(np.hypot(vertices[:, 0], vertices[:, 1])))
+        if rho > reach:
+            raise src.error(_join(key, "rho"), f"radius of gyration {rho} m exceeds the "
+                                               f"largest distance of a vertex from the centre "
+                                               f"of mass, {reach:.6g} m: no mass inside the "
+                                               "polygon has it")
+        objects[name] = RigidObject(name=name, vertices=vertices, mass=mass, rho=rho)
     return objects
 
 
@@ -393,6 +427,10 @@ def _phases(src, key, value) -> str:
     if phases.count("r") > 1:
         raise src.error(key, f"{phases!r}: at most one roll per task (compose rolls with "
                              "sequences)")
+    from .problem import SUPPORTED_PHASES  # problem imports this module
+    if phases not in SUPPORTED_PHASES:
+        raise src.error(key, f"phase sequence {phases!r} is not supported (supported: "
+                             f"{_listing(SUPPORTED_PHASES)})")
     return phases
 
 
@@ -425,8 +463,13 @@ def _contact(src, key, value, arm, obj, first_phase) -> Contact:
         psi = _number(src, _join(key, "psi"), raw["psi"])
         span, what, edge = 0.0, f"vertex {vertex}", None
     if s < 0.0 or s + span > surface.length + _LENGTH_TOL:
-        raise src.error(_join(key, "s"), f"{what} at s = {s} does not lie on surface {sname!r} "
-                                         f"(s from 0 to {surface.length:.6g} m)")
+        if span > 0.0:
+            problem = (f"{what} at s = {s} runs off surface {sname!r}: it spans s from {s} "
+                       f"to {s + span:.6g} m, the surface from 0 to {surface.length:.6g} m")
+        else:
+            problem = (f"{what} at s = {s} is off surface {sname!r} (s from 0 to "
+                       f"{surface.length:.6g} m)")
+        raise src.error(_join(key, "s"), problem)
     return Contact(surface=sname, s=s, edge=edge, vertex=vertex, psi=psi)
 
 
@@ -487,6 +530,7 @@ _TASK_OPTIONAL = ("description", "objective", "objective_weight", "mu", "mu_max"
 
 
 def _task(src, key, name, value, arm, objects) -> Task:
+    """A task's entry of tasks.yaml."""
     raw = _mapping(src, key, value, required=_TASK_REQUIRED, optional=_TASK_OPTIONAL)
     oname = _known(src, _join(key, "object"), raw["object"], objects, "object")
     obj = objects[oname]
@@ -497,13 +541,22 @@ def _task(src, key, name, value, arm, objects) -> Task:
 
     if "description" in raw:
         kw["description"] = _string(src, _join(key, "description"), raw["description"])
+    objective = Task.objective
     if "objective" in raw:
         objective = _string(src, _join(key, "objective"), raw["objective"])
         if objective not in OBJECTIVES:
             raise src.error(_join(key, "objective"), f"unknown objective {objective!r} "
                                                      f"(allowed: {_listing(OBJECTIVES)})")
+        if objective in ("impact_velocity", "mix") and "r" not in phases:
+            raise src.error(_join(key, "objective"), f"objective {objective!r} needs a roll "
+                                                     "(it is the impact velocity of the roll's "
+                                                     f"landing): phases {phases!r} have none")
         kw["objective"] = objective
     if "objective_weight" in raw:
+        if objective != "mix":
+            raise src.error(_join(key, "objective_weight"),
+                            f"goes only with objective 'mix' (the weight of its impact "
+                            f"velocity term); the objective is {objective!r}")
         kw["objective_weight"] = _number(src, _join(key, "objective_weight"),
                                          raw["objective_weight"], nonnegative=True)
     if "mu_max" in raw:
@@ -515,6 +568,11 @@ def _task(src, key, name, value, arm, objects) -> Task:
             raise src.error(_join(key, "mu"), f"fixed mu {mu} exceeds mu_max {mu_max}")
         kw["mu_fixed"] = mu
     if "end_at_rest" in raw:
+        if phases.endswith("f"):
+            raise src.error(_join(key, "end_at_rest"),
+                            f"phases {phases!r} end in flight, after which the arm brakes to "
+                            "rest on its own: end_at_rest goes only with phases that end in "
+                            "contact")
         kw["end_at_rest"] = _boolean(src, _join(key, "end_at_rest"), raw["end_at_rest"])
 
     # Limits first: the initial state and the goal are checked against them.
@@ -529,7 +587,8 @@ def _task(src, key, name, value, arm, objects) -> Task:
             kw["theta_limits"] = theta_limits
         if "theta_end" in lim:
             theta_end = _interval(src, _join(lkey, "theta_end"), lim["theta_end"])
-            _within(src, _join(lkey, "theta_end"), theta_end, theta_limits, "the theta limits")
+            _within(src, _join(lkey, "theta_end"), theta_end, theta_limits,
+                    "the theta limits")
             kw["theta_end"] = theta_end
         if "durations" in lim:
             dkey = _join(lkey, "durations")
@@ -544,7 +603,11 @@ def _task(src, key, name, value, arm, objects) -> Task:
     theta0 = _number(src, _join(ikey, "theta"), initial["theta"])
     _within(src, _join(ikey, "theta"), (theta0, theta0), theta_limits, "the theta limits")
     kw["initial_theta"] = theta0
-    kw["initial_dtheta"] = _number(src, _join(ikey, "dtheta"), initial["dtheta"])
+    dtheta0 = _number(src, _join(ikey, "dtheta"), initial["dtheta"])
+    if abs(dtheta0) > arm.motor.max_speed:
+        raise src.error(_join(ikey, "dtheta"), f"|{dtheta0}| rad/s exceeds the motor's "
+                                               f"max_speed {arm.motor.max_speed} rad/s")
+    kw["initial_dtheta"] = dtheta0
     contact = _contact(src, _join(ikey, "contact"), initial["contact"], arm, obj, phases[0])
     kw["contact"] = contact
 
@@ -586,6 +649,15 @@ def _task(src, key, name, value, arm, objects) -> Task:
         kw["obstacles"] = _obstacles(src, _join(key, "obstacles"), raw["obstacles"])
     if "planner" in raw:
         kw["planner"] = _planner_options(src, _join(key, "planner"), raw["planner"])
+    from .problem import PLANNER_DEFAULTS
+    given = dict(kw.get("planner", ()))
+    fraction = given.get("torque_fraction", PLANNER_DEFAULTS["torque_fraction"])
+    motor = arm.motor
+    if fraction * motor.peak_torque <= motor.coulomb:
+        raise src.error(_join(key, "planner.torque_fraction"),
+                        f"{fraction}{'' if 'torque_fraction' in given else ' (the default)'} "
+                        f"of peak_torque {motor.peak_torque} N m is not above the Coulomb "
+                        f"friction {motor.coulomb} N m: no torque is left to move the object")
     return Task(**kw)
 
 
@@ -596,34 +668,220 @@ class _Named(_Source):
         self.name = name
 
 
+# ---------------------------------------------------------------------------------------------
+# Checking a Task record (an overridden one) by the rules of tasks.yaml
+
+# id(task) -> (weak reference to the task, arm, objects): the arm and objects each Task that
+# load_tasks built (or check_task passed) was checked against, so that a task changed later
+# (planner.apply_overrides) is checked against the same ones
+_CHECKED: dict = {}
+
+
+def _remember(task: Task, arm: Arm, objects: dict):
+    key = id(task)
+
+    def forget(ref, key=key):  # the task is gone (its id may be reused)
+        if _CHECKED.get(key, (None,))[0] is ref:
+            _CHECKED.pop(key, None)
+    _CHECKED[key] = (weakref.ref(task, forget), arm, objects)
+
+
+def checked_against(task: Task):
+    """``(arm, objects)`` a Task record was loaded from tasks.yaml with (or passed
+    :func:`check_task` with), or None for a record made otherwise."""
+    entry = _CHECKED.get(id(task))
+    if entry is None or entry[0]() is not task:
+        return None
+    return entry[1], entry[2]
+
+
+# key paths of tasks.yaml -> the Task fields they become (the rest keep their names)
+_DOCUMENT_FIELDS = (("initial.theta", "initial_theta"), ("initial.dtheta", "initial_dtheta"),
+                    ("initial.contact", "contact"), ("mu", "mu_fixed"),
+                    ("roll.to_edge", "roll_to_edge"), ("roll", "roll_to_edge"),
+                    ("goal.catch", "goal"), ("goal.state", "goal"),
+                    ("limits.theta_end", "theta_end"), ("limits.theta", "theta_limits"),
+                    ("limits.durations", "durations"))
+
+
+def task_field(key: str) -> str:
+    """The Task field path of a key path of a task's entry in tasks.yaml, e.g.
+    ``initial.contact.s`` -> ``contact.s``, ``goal.catch.vertex`` -> ``goal.vertex``,
+    ``limits.durations.g1[0]`` -> ``durations.g1[0]``."""
+    for prefix, field in _DOCUMENT_FIELDS:
+        if key == prefix or key.startswith(prefix + ".") or key.startswith(prefix + "["):
+            return field + key[len(prefix):]
+    return key
+
+
+def _listed(value):
+    """Tuples (and numpy arrays) as lists, as YAML gives them; anything else as it is."""
+    if isinstance(value, (tuple, list, np.ndarray)):
+        return [_listed(v) for v in value]
+    return value
+
+
+def _pairs(src, field, value, what) -> dict:
+    """A Task field of (name, value) pairs (or a mapping, which the planner reads alike) as
+    the mapping tasks.yaml writes."""
+    try:
+        pairs = list(value.items()) if isinstance(value, dict) else [(k, v) for k, v in value]
+    except (TypeError, ValueError):
+        raise src.error(field, f"expected (({what}), ...) pairs, got "
+                               f"{_type_name(value)}") from None
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise src.error(field, f"{k!r} given twice")
+        out[k] = _listed(v)
+    return out
+
+
+def _task_document(src, task: Task, keep=()) -> dict:
+    """A Task record as its entry of tasks.yaml would be written: the keys of the fields that
+    differ from the Task defaults, and of the fields named in ``keep`` in any case."""
+    defaults = {f.name: f.default for f in dataclasses.fields(Task)
+                if f.default is not dataclasses.MISSING}
+
+    def given(name):
+        return name in keep or getattr(task, name) != defaults[name]
+
+    doc = {"object": task.object, "phases": task.phases, "knots": task.knots,
+           "samples": task.samples}
+    for name in ("description", "objective", "objective_weight", "mu_max", "end_at_rest"):
+        if given(name):
+            doc[name] = getattr(task, name)
+    if task.mu_fixed is not None:
+        doc["mu"] = task.mu_fixed
+    c = task.contact
+    if isinstance(c, Contact):
+        contact = {"surface": c.surface, "s": c.s}
+        contact.update({k: getattr(c, k) for k in ("edge", "vertex", "psi")
+                        if getattr(c, k) is not None})
+    else:
+        contact = c
+    doc["initial"] = {"theta": task.initial_theta, "dtheta": task.initial_dtheta,
+                      "contact": contact}
+    if task.roll_to_edge is not None:
+        doc["roll"] = {"to_edge": task.roll_to_edge}
+    goal = task.goal
+    if isinstance(goal, CatchGoal):
+        doc["goal"] = {"catch": {f.name: getattr(goal, f.name)
+                                 for f in dataclasses.fields(CatchGoal)}}
+    elif isinstance(goal, StateGoal):
+        doc["goal"] = {"state": _pairs(src, "goal.values", goal.values, "key, value")}
+    elif goal is not None:
+        doc["goal"] = goal
+    limits = {}
+    if task.theta_limits is not None:
+        limits["theta"] = _listed(task.theta_limits)
+    if task.theta_end is not None:
+        limits["theta_end"] = _listed(task.theta_end)
+    if given("durations"):
+        limits["durations"] = _pairs(src, "durations", task.durations, "phase, (min, max)")
+    if limits:
+        doc["limits"] = limits
+    if given("obstacles"):
+        obstacles = task.obstacles
+        if isinstance(obstacles, (tuple, list)):
+            obstacles = [{"name": o.name, "start": _listed(o.start), "end": _listed(o.end),
+                          "thickness": o.thickness} if isinstance(o, Obstacle) else o
+                         for o in obstacles]
+        doc["obstacles"] = obstacles
+    if given("planner"):
+        doc["planner"] = _pairs(src, "planner", task.planner, "option, value")
+    return doc
+
+
+def check_task(task: Task, arm: Arm, objects: dict, *, keep=()):
+    """Check a Task record (e.g. one with fields overridden) by the rules ``load_tasks``
+    applies to a task's entry of tasks.yaml, against ``arm`` and ``objects``.  Fields named in
+    ``keep`` count as given even at their defaults (a default given explicitly is checked
+    as given: objective_weight without objective 'mix' is refused).  Raises ConfigError
+    whose ``key`` is the Task field path (``initial_theta``, ``goal.vertex``, ``contact.s``,
+    ``durations.g1[0]``, ...).  A record that passes is remembered as checked against
+    ``arm`` and ``objects`` (:func:`checked_against`)."""
+    src = _Named(f"task {task.name!r}")
+    try:
+        doc = _task_document(src, task, keep)
+        _task(src, "", task.name, doc, arm, objects)
+    except ConfigError as exc:
+        key = task_field(exc.key) if exc.key else exc.key
+        raise ConfigError(exc.path, key, exc.problem) from None
+    _remember(task, arm, objects)
+
+
 def planner_options(where: str, value) -> tuple:
     """Planner options given outside a config file (``where`` names the source, e.g.
     ``"--option"``), checked as a task's ``planner:`` mapping is: names of
-    PLANNER_DEFAULTS, each of its default's type.  Raises ConfigError."""
-    return _planner_options(_Named(where), "", value)
+    PLANNER_DEFAULTS, each value as PLANNER_RANGES allows.  (Whether roll_rows_per_sample
+    divides roll_substeps is left to the planner, which sees them over the task's own.)
+    Raises ConfigError."""
+    return _planner_options(_Named(where), "", value, combined=False)
 
 
-def _planner_options(src, key, value) -> tuple:
-    """A task's planner options: names of dynmanip_core.problem.PLANNER_DEFAULTS, each of its
-    default's type; as sorted (name, value) pairs."""
-    from .problem import PLANNER_DEFAULTS  # problem imports this module
+def _planner_options(src, key, value, combined=True) -> tuple:
+    """A task's planner options: names of dynmanip_core.problem.PLANNER_DEFAULTS, each value
+    as PLANNER_RANGES allows; as sorted (name, value) pairs.  ``combined``: over the
+    defaults, the options must also go together (roll_rows_per_sample and roll_substeps)."""
+    from .problem import PLANNER_DEFAULTS, roll_rows_problem  # problem imports this module
     raw = _mapping(src, key, value, optional=tuple(PLANNER_DEFAULTS))
-    out = []
-    for name in sorted(raw):
-        default, k = PLANNER_DEFAULTS[name], _join(key, name)
-        if name == "slsqp":
-            from .problem import SLSQP_BACKENDS
-            v = _known(src, k, raw[name], dict.fromkeys(SLSQP_BACKENDS), "SLSQP backend")
-        elif isinstance(default, bool):
-            v = _boolean(src, k, raw[name])
-        elif isinstance(default, int):
-            v = _integer(src, k, raw[name],
-                         minimum=0 if name in ("retry_batches", "restore_stall_iterations")
-                         else 1)
-        else:
-            v = _number(src, k, raw[name], nonnegative=True)
-        out.append((name, v))
-    return tuple(out)
+    out = tuple((name, _planner_option(src, _join(key, name), name, raw[name]))
+                for name in sorted(raw))
+    if combined:
+        problem = roll_rows_problem({**PLANNER_DEFAULTS, **dict(out)})
+        if problem is not None:
+            raise src.error(_join(key, "roll_rows_per_sample"), problem)
+    return out
+
+
+def _interval_text(lo, hi, lo_open, hi_open) -> str:
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def _planner_option(src, key, name, value):
+    """One planner option's value, checked against its entry of PLANNER_RANGES."""
+    from .problem import PLANNER_RANGES
+    rule = PLANNER_RANGES[name]
+    kind = rule[0]
+    if kind == "bool":
+        return _boolean(src, key, value)
+    if kind == "choice":
+        what = "SLSQP backend" if name == "slsqp" else "value"
+        return _known(src, key, value, dict.fromkeys(rule[1]), what)
+    if kind == "int":
+        return _integer(src, key, value, minimum=rule[1])
+    if kind == "real_or_none":
+        if value is None:
+            return None
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+            raise src.error(key, f"expected a number or null (off), got {_type_name(value)}")
+    lo, hi, lo_open, hi_open = rule[1:]
+    if math.isinf(hi) and lo == 0.0:  # the accessor's own words
+        return _number(src, key, value, positive=lo_open, nonnegative=not lo_open)
+    v = _number(src, key, value)
+    if v < lo or (lo_open and v == lo) or v > hi or (hi_open and v == hi):
+        raise src.error(key, f"must be in {_interval_text(lo, hi, lo_open, hi_open)}, "
+                             f"got {v}")
+    return v
+
+
+class _OptionSource:
+    """Planner options given to the planner from Python (problem.check_options): a
+    ValueError naming the option."""
+
+    name = "planner options"
+
+    def error(self, key, problem) -> ValueError:
+        return ValueError(f"planner option {key}: {problem}")
+
+
+def check_planner_option(name: str, value):
+    """Check one planner option's value as a task's ``planner:`` mapping is checked (its
+    type and range, PLANNER_RANGES); returns it converted as the loader does (an integer
+    where a number is expected is a float).  Raises ValueError ``planner option NAME:
+    ...``.  ``name`` must be a key of PLANNER_DEFAULTS."""
+    return _planner_option(_OptionSource(), name, name, value)
 
 
 def _sequence(src, key, name, value, tasks, objects, arm) -> Sequence:
@@ -634,13 +892,46 @@ def _sequence(src, key, name, value, tasks, objects, arm) -> Sequence:
     if not isinstance(steps_raw, list) or not steps_raw:
         raise src.error(skey, f"expected a non-empty list of steps, got {_type_name(steps_raw)}")
     steps = []
+    obj = objects[oname]
+    # What planner.plan_sequence requires of consecutive steps, as far as the config alone
+    # decides it: where the object lies after the step before (an edge on a surface), and
+    # the arm angle the next task starts at when it is known (a carry's, a catch's).
+    end = None  # (surface, edge, s, name of the step that left it)
+    start_theta = None  # (theta, key of the value, what set it)
     for i, step in enumerate(steps_raw):
         k = _join(skey, i)
         if isinstance(step, str):
             tname = _known(src, k, step, tasks, "task")
-            if tasks[tname].object != oname:
-                raise src.error(k, f"task {tname!r} handles object {tasks[tname].object!r}, "
+            task = tasks[tname]
+            if task.object != oname:
+                raise src.error(k, f"task {tname!r} handles object {task.object!r}, "
                                    f"the sequence {oname!r}")
+            if end is not None:
+                c = task.contact
+                surface, edge, s, before = end
+                if (c.kind != "line" or c.surface != surface or c.edge != edge
+                        or abs(c.s - s) > _JOIN_TOL):
+                    starts = (f"edge {c.edge} on {c.surface!r} at s = {c.s:.6g} m"
+                              if c.kind == "line" else
+                              f"vertex {c.vertex} on {c.surface!r} at s = {c.s:.6g} m")
+                    raise src.error(k, f"task {tname!r} starts with {starts}, but {before} "
+                                       f"leaves the object with edge {edge} on {surface!r} "
+                                       f"at s = {s:.6g} m")
+            if start_theta is not None:
+                theta, tkey, what = start_theta
+                limits = task.theta_limits or arm.theta_limits
+                if not limits[0] <= theta <= limits[1]:
+                    raise src.error(tkey, f"{theta} lies outside the theta limits "
+                                          f"[{limits[0]}, {limits[1]}] of task {tname!r}, "
+                                          f"which starts at rest where {what} leaves the arm")
+            end = _end_contact(task, obj)
+            if end is None:
+                raise src.error(k, f"task {tname!r} ends in a free flight (goal.state): the "
+                                   "object lies on no surface after it, as a sequence's "
+                                   "steps need")
+            end = end + (f"task {tname!r}",)
+            start_theta = ((task.goal.theta, k, f"task {tname!r} (its goal.catch.theta)")
+                           if isinstance(task.goal, CatchGoal) else None)
             steps.append(tname)
         elif isinstance(step, dict):
             c = _mapping(src, k, step, required=("carry",))
@@ -649,13 +940,49 @@ def _sequence(src, key, name, value, tasks, objects, arm) -> Sequence:
             theta = _number(src, _join(ckey, "theta"), carry["theta"])
             _within(src, _join(ckey, "theta"), (theta, theta), arm.theta_limits,
                     "the arm's theta_limits")
-            steps.append(Carry(theta=theta, duration=_number(src, _join(ckey, "duration"),
-                                                             carry["duration"], positive=True)))
+            duration = _number(src, _join(ckey, "duration"), carry["duration"], positive=True)
+            if end is None:
+                raise src.error(k, "a carry before any task: a carry moves the object on from "
+                                   "where a task leaves it, so a sequence starts with a task")
+            end = end[:3] + (f"the carry of step {i}",)
+            start_theta = (theta, _join(ckey, "theta"), f"the carry of step {i}")
+            steps.append(Carry(theta=theta, duration=duration))
         else:
             raise src.error(k, f"expected a task name or {{carry: {{theta, duration}}}}, got "
                                f"{_type_name(step)}")
     description = _string(src, _join(key, "description"), raw.get("description", ""))
     return Sequence(name=name, object=oname, steps=tuple(steps), description=description)
+
+
+_JOIN_TOL = 1e-6  # m: planner.plan_sequence's tolerance on where consecutive steps meet
+
+
+def _end_contact(task: Task, obj: RigidObject):
+    """(surface, edge, s) of the edge the object lies flush on after ``task``, as
+    planner.build_plan finds it (its plan's goal contact); None after a free flight."""
+    n = obj.n_vertices
+    if task.phases.endswith("f"):
+        goal = task.goal
+        if not isinstance(goal, CatchGoal):
+            return None
+        from .problem import settle_angle  # problem imports this module
+        _, side = settle_angle(obj, goal.vertex, goal.psi)
+        edge = goal.vertex if side == "lo" else (goal.vertex - 1) % n
+        s = goal.s if side == "lo" else goal.s - obj.edge_length(edge)
+        return goal.surface, int(edge), float(s)
+    c = task.contact
+    if "r" not in task.phases:
+        return c.surface, int(c.edge), float(c.s)
+    # the roll: as ManipulationProblem._setup_geometry places the landed edge
+    j = task.roll_to_edge % n
+    if c.kind == "line":
+        i = c.edge
+        vertex, s_pin = (i, c.s) if j == (i - 1) % n else ((i + 1) % n,
+                                                            c.s + obj.edge_length(i))
+    else:
+        vertex, s_pin = c.vertex, c.s
+    s = s_pin if j == vertex % n else s_pin - obj.edge_length(j)
+    return c.surface, int(j), float(s)
 
 
 def load_tasks(path, arm: Arm, objects: dict) -> tuple:
@@ -666,6 +993,7 @@ def load_tasks(path, arm: Arm, objects: dict) -> tuple:
     tasks = {}
     for name, entry in _named_mapping(src, "tasks", doc["tasks"], "task").items():
         tasks[name] = _task(src, _join("tasks", name), name, entry, arm, objects)
+        _remember(tasks[name], arm, objects)
     sequences = {}
     raw = doc["sequences"]
     if not isinstance(raw, dict):

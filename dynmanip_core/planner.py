@@ -41,13 +41,85 @@ HOLD = 0.5  # s of rest appended after the motion
 
 
 # ------------------------------------------------------------------------------ overrides
-def apply_overrides(task: Task, overrides: dict | None) -> Task:
+def apply_overrides(task: Task, overrides: dict | None, library: Library | None = None) -> Task:
     """A copy of ``task`` with dotted-path fields replaced, e.g. {'initial_theta': 0.1,
-    'goal.theta': -0.2, 'contact.s': 0.05, 'mu_fixed': 1.2}.  Unknown paths raise."""
-    for path, value in (overrides or {}).items():
+    'goal.theta': -0.2, 'contact.s': 0.05, 'mu_fixed': 1.2}.  Unknown paths raise.
+
+    The overridden task must pass the checks a task of tasks.yaml passes
+    (:func:`dynmanip_core.config.check_task`, against the arm and objects of ``library``, or
+    else of the library ``task`` was loaded with), and the planner's own (knots, samples,
+    phases, duration bounds); a ValueError names the override.  A task record not loaded
+    from a config (and no ``library``) gets the planner's checks alone."""
+    if not overrides:
+        return task
+    original = task
+    paths = list(overrides)
+    for path, value in overrides.items():
         parts = path.split(".")
         task = _replace_path(task, parts, value, path)
+    _check_overridden(original, task, paths, library)
     return task
+
+
+def _override_error(task, paths, field, problem) -> ValueError:
+    """The error of an overridden task whose field ``field`` (a Task field path) is wrong:
+    it names the override that set the field, or all of them if none did."""
+    def touches(path):
+        return (path == field or field.startswith(path + ".") or field.startswith(path + "[")
+                or path.startswith(field + "."))
+    hits = [p for p in paths if touches(p)]
+    if hits:
+        where = f"override {hits[0]!r}: " + ("" if field == hits[0] else f"{field}: ")
+    else:
+        where = (f"overrides {', '.join(repr(p) for p in paths)}: the task they leave is "
+                 f"invalid at {field}: ")
+    return ValueError(f"task {task.name!r}: {where}{problem}")
+
+
+def _planner_preconditions(task):
+    """(field, problem) of the first of the planner's own preconditions on a task that
+    fails (the checks ManipulationProblem makes, in its words), or None."""
+    from .bspline import UniformCubicBSpline
+    from .problem import parse_phases
+    try:
+        UniformCubicBSpline(task.knots)
+    except (TypeError, ValueError) as exc:
+        return "knots", str(exc)
+    p = task.samples
+    if isinstance(p, bool) or not isinstance(p, (int, float)) or not math.isfinite(p) \
+            or int(p) != p or p < 2:
+        return "samples", f"samples must be an integer >= 2 per phase, got {p!r}"
+    try:
+        parse_phases(task.phases)
+    except (TypeError, ValueError) as exc:
+        return "phases", str(exc)
+    durations = task.durations
+    try:
+        bounds = [(k, float(lo), float(hi)) for k, (lo, hi) in
+                  (durations.items() if isinstance(durations, dict) else durations)]
+    except (TypeError, ValueError):
+        return None  # not pairs of a phase and (min, max): config.check_task says so
+    for k, lo, hi in bounds:
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+            return "durations", (f"duration bounds of phase {k} must satisfy 0 < min <= max, "
+                                 f"got [{lo}, {hi}]")
+    return None
+
+
+def _check_overridden(original, task, paths, library):
+    from .config import ConfigError, check_task, checked_against
+    failed = _planner_preconditions(task)
+    if failed is not None:
+        raise _override_error(task, paths, *failed)
+    context = (library.arm, library.objects) if library is not None \
+        else checked_against(original)
+    if context is None:
+        return
+    top = {p.split(".")[0] for p in paths}
+    try:
+        check_task(task, *context, keep=top)
+    except ConfigError as exc:
+        raise _override_error(task, paths, exc.key or "task", exc.problem) from None
 
 
 def _replace_path(record, parts, value, full):

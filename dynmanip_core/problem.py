@@ -37,7 +37,7 @@ import numpy as np
 
 from .bspline import UniformCubicBSpline
 from .compiled import kernels
-from .config import phase_keys
+from .config import check_planner_option, phase_keys
 from .contact import edge_contact, flush_angle, pose_on_surface, roll_bounds
 from .model import GRAVITY, Arm, CatchGoal, RigidObject, StateGoal, Task
 from . import roll as roll_module  # its classes looked up at use (tests patch them)
@@ -118,7 +118,66 @@ PLANNER_DEFAULTS = {
 }
 
 
+# What each planner option's value may be, from what the planner does with it; one table
+# for a task's `planner:` in tasks.yaml, `dynmanip plan --option` and check_options (all
+# checked by dynmanip_core.config.check_planner_option).  ("real", lo, hi, lo_open, hi_open):
+# a finite number in that interval (hi inf: no upper bound); ("int", minimum); ("bool",);
+# ("choice", values); ("real_or_none", ...): a number as "real", or None.
+PLANNER_RANGES = {
+    # tau_lim = torque_fraction peak - coulomb, vmax = speed_fraction max_speed, the catch's
+    # brake A = brake_fraction peak / J: a fraction of a limit, above 0 (0 allows no motion,
+    # or divides by 0) and at most 1 (beyond it the plan leaves the motor's limits)
+    "torque_fraction": ("real", 0.0, 1.0, True, False),
+    "speed_fraction": ("real", 0.0, 1.0, True, False),
+    "brake_fraction": ("real", 0.0, 1.0, True, False),
+    "catch_margin": ("real", 0.0, np.inf, False, True),  # s
+    # residuals are divided by these scales
+    "position_scale": ("real", 0.0, np.inf, True, True),
+    "impact_scale": ("real", 0.0, np.inf, True, True),
+    "clearance_scale": ("real", 0.0, np.inf, True, True),
+    "cone_margin": ("real", 0.0, np.inf, False, True),  # m g
+    "roll_substeps": ("int", 1),
+    "roll_rows_per_sample": ("int", 1),  # and it must divide roll_substeps
+    # friction rows use mu (1 - friction_reserve): 1 leaves no friction at all
+    "friction_reserve": ("real", 0.0, 1.0, False, True),
+    "tip_margin": ("real", 0.0, np.inf, False, True),  # m g
+    "catch_impact": ("bool",),
+    # the landing keeps the energy below (1 - tip_on_margin) of the barrier: 1 allows none
+    "tip_on_margin": ("real", 0.0, 1.0, False, True),
+    "roll_exact_onset": ("bool",),
+    "roll_min_rate": ("real", 0.0, np.inf, False, True),  # rad/s, 0: off
+    "roll_rate_ramp": ("real", 0.0, np.inf, True, True),  # s, divides the time into the roll
+    "maxiter": ("int", 1),
+    # SLSQP's accuracy; its feasibility tolerance is 10 ftol: 0 never converges
+    "ftol": ("real", 0.0, np.inf, True, True),
+    "stall_iterations": ("int", 1),
+    "retry_batches": ("int", 0),
+    "stall_ftol": ("real", 0.0, np.inf, False, True),  # relative
+    # "fell by less than this fraction": 1 or more would call every run stalled
+    "stall_violation": ("real", 0.0, 1.0, False, True),
+    "restore_rounds": ("int", 1),
+    "restore_max_nfev": ("int", 1),
+    "restore_stall_iterations": ("int", 0),  # 0: off
+    "slsqp": ("choice", SLSQP_BACKENDS),
+    "restore_tol": ("real_or_none", 0.0, np.inf, False, True),  # None: off
+}
+
+
+def roll_rows_problem(opts: dict) -> str | None:
+    """Why the options' roll_rows_per_sample and roll_substeps do not go together, or None:
+    the roll's constraint rows fall on its RK4 steps, so the rows per sample interval must
+    divide the steps per sample interval."""
+    rows, sub = opts["roll_rows_per_sample"], opts["roll_substeps"]
+    if sub % rows:
+        return (f"{rows} does not divide roll_substeps {sub} (the roll's rows fall on its "
+                f"RK4 steps: use a divisor of {sub})")
+    return None
+
+
 def check_options(options: dict | None) -> dict:
+    """The planner options: PLANNER_DEFAULTS with ``options`` over them, each checked against
+    PLANNER_RANGES (its type and range; the values themselves are kept as given).  Raises
+    ValueError naming the option."""
     opts = dict(PLANNER_DEFAULTS)
     for key, value in (options or {}).items():
         if key not in PLANNER_DEFAULTS:
@@ -128,6 +187,11 @@ def check_options(options: dict | None) -> dict:
     if opts["slsqp"] not in SLSQP_BACKENDS:
         raise ValueError(f"planner option slsqp must be one of {', '.join(SLSQP_BACKENDS)}; "
                          f"got {opts['slsqp']!r}")
+    for key, value in (options or {}).items():
+        check_planner_option(key, value)
+    problem = roll_rows_problem(opts)
+    if problem is not None:
+        raise ValueError(f"planner option roll_rows_per_sample: {problem}")
     return opts
 
 

@@ -184,7 +184,6 @@ def test_full_task_schema_maps_onto_the_model(tmp_path):
                            "psi": 0.1}},
         "limits": {"theta": [-1.5, 1.5], "theta_end": [-1.0, 1.0],
                    "durations": {"flight": [0.1, 0.8], "g1": [0.2, 1.0], "roll": [0.1, 0.5]}},
-        "end_at_rest": False,
         "planner": {"roll_min_rate": 1, "roll_exact_onset": True, "roll_substeps": 8,
                     "slsqp": "numba"},
         "obstacles": [{"name": "table", "start": [0.2, -0.3], "end": [0.6, -0.3]},
@@ -202,15 +201,17 @@ def test_full_task_schema_maps_onto_the_model(tmp_path):
         "initial": {"theta": 0.0, "dtheta": 0.0,
                     "contact": {"surface": "palm", "s": 0.01, "vertex": 0, "psi": 0.3}},
         "roll": {"to_edge": 3},
+        "end_at_rest": False,  # (a task ending in contact: after a flight it is refused)
     }
     docs["tasks"]["sequences"] = {
-        "show": {"object": "cube", "description": "toss twice",
-                 "steps": ["toss", {"carry": {"theta": -0.5, "duration": 2.0}}, "toss"]}}
+        # (not toss twice: the first lands the cube on its edge 1, the second starts on 0)
+        "show": {"object": "cube", "description": "toss and carry back",
+                 "steps": ["toss", {"carry": {"theta": -0.5, "duration": 2.0}}]}}
     lib = load_library(write_docs(tmp_path / "config", docs))
     toss = lib.tasks["toss"]
     assert (toss.objective, toss.objective_weight, toss.mu_fixed, toss.mu_max) == \
         ("mix", 0.5, 1.2, 2.0)
-    assert toss.roll_to_edge == 1 and not toss.end_at_rest
+    assert toss.roll_to_edge == 1
     assert toss.goal == CatchGoal(theta=0.2, surface="top", vertex=2, s=0.9, psi=0.1)
     assert toss.theta_limits == (-1.5, 1.5) and toss.theta_end == (-1.0, 1.0)
     # durations in phase order, whatever the order in the file
@@ -227,7 +228,8 @@ def test_full_task_schema_maps_onto_the_model(tmp_path):
     assert lib.tasks["lob"].goal == StateGoal(values=(("x", 0.5), ("dphi", 0.0)))
     grab = lib.tasks["grab"]
     assert grab.contact.kind == "point" and (grab.contact.vertex, grab.contact.psi) == (0, 0.3)
-    assert lib.sequences["show"].steps == ("toss", Carry(theta=-0.5, duration=2.0), "toss")
+    assert not grab.end_at_rest
+    assert lib.sequences["show"].steps == ("toss", Carry(theta=-0.5, duration=2.0))
     assert list(lib.tasks)[-3:] == ["toss", "lob", "grab"]  # file order
 
 
@@ -404,7 +406,8 @@ BAD = [
           put("tasks:tasks.snatch.initial.contact", {"surface": "palm", "s": 0.0, "edge": 0})),
      "tasks.snatch.initial.contact.edge", r"first phase is 'r'"),
     ("edge-off-surface", "tasks", put(CONTACT + ".s", 1.1),
-     "tasks.carry.initial.contact.s", r"edge 0 at s = 1\.1 does not lie on surface 'top'"),
+     "tasks.carry.initial.contact.s", r"edge 0 at s = 1\.1 runs off surface 'top': it spans s "
+                                      r"from 1\.1 to 1\.176 m, the surface from 0 to 1\.15 m"),
     ("few-knots", "tasks", put(CARRY + ".knots", 3),
      "tasks.carry.knots", r"must be at least 4, got 3"),
     ("few-samples", "tasks", put(CARRY + ".samples", 1),

@@ -850,10 +850,14 @@ def test_a_first_stage_stuck_at_mu_max_ends_its_start():
 
 UNREACHABLE = [
     # (task, overrides, a constraint the failure message must name)
-    ("carry", {"theta_end": (3.5, 3.5)}, "end_angle"),  # beyond the joint limit, 3 rad
     # the catch at the far (-x) end of the top face, 1.2 m from the palm it leaves
     ("throw", {"goal.surface": "top", "goal.s": 0.05}, "release_goal"),
 ]
+
+
+def test_an_end_angle_beyond_the_joint_limits_is_refused_before_planning():
+    with pytest.raises(ValueError, match=r"override 'theta_end': .*3\.5"):
+        plan(LIB, "carry", {"theta_end": (3.5, 3.5)}, n_random=0)
 
 
 @pytest.mark.parametrize("task,overrides,constraint", UNREACHABLE,
