@@ -5,7 +5,9 @@
 
 prints one progress line per start (start, iterations, mu, feasible, time) and a summary;
 writes the plan file (JSON, docs/plan-file.md) to FILE (default out/TASK.plan.json); exit
-status 0 if a feasible plan was found, 1 if not, 2 for a bad request.
+status 0 if a feasible plan was found, 1 if not, 2 for a bad request.  A bad request (an
+unknown task, a bad override or option, a plan file or figure that cannot be written there,
+a figure format matplotlib does not write) is refused before planning starts.
 """
 from __future__ import annotations
 
@@ -25,7 +27,9 @@ def register(subparsers):
     p.add_argument("task", metavar="TASK", help="task or sequence name from config/tasks.yaml")
     p.add_argument("-o", "--output", metavar="FILE", default=None,
                    help="plan file to write (default out/TASK.plan.json)")
-    p.add_argument("--plot", metavar="FILE", default=None, help="draw the plan to a PNG")
+    p.add_argument("--plot", metavar="FILE", default=None,
+                   help="draw the plan to a figure, its format from the extension (.png, "
+                        ".pdf, .svg, ...); not drawn if no feasible plan is found")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                    help="override a task field, e.g. --set goal.theta=-0.6 (repeatable)")
     p.add_argument("--option", metavar="NAME=VALUE", action="append", default=[],
@@ -39,6 +43,68 @@ def register(subparsers):
                         "number of CPUs, %(default)s here); the plan is the same for any N")
     p.add_argument("--config", metavar="DIR", default=None, help="config folder")
     p.set_defaults(func=run)
+
+
+def output_problem(path) -> str | None:
+    """Why a file cannot be written at ``path``, or None: it is a folder, or not writable,
+    or the nearest existing folder above it is not a folder or not writable (the folders in
+    between are made when the file is written)."""
+    path = Path(path)
+    if path.is_dir():
+        return "is a folder"
+    if path.exists() or path.is_symlink():
+        return None if os.access(path, os.W_OK) else "is not writable"
+    probe = path.parent
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"{str(probe)!r} is not a folder"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"folder {str(probe)!r} is not writable"
+    return None
+
+
+def check_output(flag: str, path):
+    """UsageError naming ``flag`` and ``path`` unless a file can be written there."""
+    reason = output_problem(path)
+    if reason:
+        raise UsageError(f"{flag} {path}: cannot write there: {reason}")
+
+
+def plot_formats() -> dict:
+    """The file formats matplotlib can save a figure in: extension -> description."""
+    from matplotlib.backend_bases import FigureCanvasBase
+    return FigureCanvasBase.get_supported_filetypes()
+
+
+def check_plot(flag: str, path):
+    """UsageError naming ``flag`` and ``path`` unless a figure can be saved there: a
+    writable place (:func:`check_output`) with an extension matplotlib saves (.png, .pdf,
+    .svg, ...)."""
+    formats = plot_formats()
+    ext = Path(path).suffix[1:].lower()
+    if ext not in formats:
+        what = (f"extension '.{ext}' is not a format matplotlib can write" if ext
+                else "no extension to name the figure's format")
+        raise UsageError(f"{flag} {path}: {what} (use one of "
+                         f"{', '.join('.' + e for e in sorted(formats))})")
+    check_output(flag, path)
+
+
+def check_folder(flag: str, path):
+    """UsageError naming ``flag`` unless ``path`` is an existing folder (a config folder)."""
+    folder = Path(path)
+    if not folder.is_dir():
+        why = "does not exist" if not folder.exists() else "is not a folder"
+        raise UsageError(f"{flag} {path}: {why}")
+
+
+def error_text(exc) -> str:
+    """An exception's message as given: a KeyError's str() is the repr of its argument
+    (quoted), so its argument itself."""
+    if isinstance(exc, KeyError) and len(exc.args) == 1:
+        return str(exc.args[0])
+    return str(exc)
 
 
 def _assignments(items, flag, name, bare_words):
@@ -103,9 +169,45 @@ def worst_checked(result) -> dict:
                else e["violation"], default={})
 
 
+def preflight(library, name: str, overrides: dict, options: dict):
+    """The checks the planner makes of a request before it solves anything, made here so
+    that a bad request is refused before the (slow) planning starts: the task or sequence
+    exists, overrides apply (to a task only), each task's object exists, and the problem
+    can be set up with the options (dynmanip_core.problem.check_options and the task's
+    geometry).  Raises UsageError."""
+    from .planner import apply_overrides
+    from .problem import ManipulationProblem
+    try:
+        if name in library.tasks:
+            tasks = [apply_overrides(library.tasks[name], overrides)]
+        elif name in library.sequences:
+            if overrides:
+                raise ValueError(f"{name!r} is a sequence; overrides apply to single tasks "
+                                 f"only")
+            tasks = [library.tasks[s] for s in library.sequences[name].steps
+                     if isinstance(s, str) and s in library.tasks]
+        else:
+            known = sorted(list(library.tasks) + list(library.sequences))
+            raise KeyError(f"unknown task {name!r}; known: {', '.join(known)}")
+        for task in tasks:
+            if task.object not in library.objects:
+                raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
+            ManipulationProblem(library.arm, library.objects[task.object], task, options)
+    except (KeyError, ValueError) as exc:  # ConfigError is a ValueError
+        raise UsageError(error_text(exc)) from None
+
+
 def run(args) -> int:
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if args.starts is not None and args.starts < 0:
+        raise UsageError("--starts must be >= 0")
+    if args.config is not None:
+        check_folder("--config", args.config)
+    out = Path(args.output or f"out/{args.task}.plan.json")
+    check_output("-o" if args.output else "plan file", out)
+    if args.plot:
+        check_plot("--plot", args.plot)
     from . import start_pool
     start_pool.warm(args.workers)  # the helpers import numpy and scipy while we set up
     from .config import ConfigError, load_library
@@ -116,20 +218,21 @@ def run(args) -> int:
         raise UsageError(str(exc)) from None
     overrides = parse_overrides(args.set)
     options = parse_options(args.option)
+    preflight(library, args.task, overrides, options)
     kw = {} if args.starts is None else {"n_random": args.starts}
     if options:
         kw["options"] = options
-    if args.starts is not None and args.starts < 0:
-        raise UsageError("--starts must be >= 0")
     print(f"planning {args.task} ...", flush=True)
     try:
         result = plan(library, args.task, overrides=overrides,
                       progress=lambda r: print(progress_line(r, args.task), flush=True),
                       workers=args.workers, **kw)
-    except (KeyError, ValueError) as exc:
-        raise UsageError(str(exc).strip("'\"")) from None
-    out = Path(args.output or f"out/{args.task}.plan.json")
-    result.save(out)
+    except (KeyError, ValueError) as exc:  # a bad request (dynmanip_core.planner)
+        raise UsageError(error_text(exc)) from None
+    try:
+        result.save(out)
+    except OSError as exc:
+        raise UsageError(f"cannot write plan file {out}: {exc}") from None
     s = result.solver
     if result.success:
         worst = worst_checked(result)
@@ -143,5 +246,10 @@ def run(args) -> int:
     print(f"wrote {out}")
     if args.plot and result.success:
         from .plan_figure import plot_plan
-        print(f"wrote {plot_plan(result, library, args.plot)}")
+        try:
+            print(f"wrote {plot_plan(result, library, args.plot)}")
+        except OSError as exc:
+            raise UsageError(f"--plot {args.plot}: cannot write it: {exc}") from None
+    elif args.plot:
+        print(f"--plot {args.plot}: not drawn: no feasible plan to draw")
     return 0 if result.success else 1

@@ -22,9 +22,11 @@ import argparse
 import math
 
 from . import UsageError
+from .cli_plan import check_folder, check_plot
 
 DEFAULT_SWING = 3.0  # rad/s^2
 DEFAULT_DURATION = 1.0  # s
+MIN_DT = 1e-5  # s: the smallest --dt (the simulator records every step: 1e5 samples a second)
 
 
 def _positive(text):
@@ -44,6 +46,13 @@ def _finite(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{text!r} must be finite")
+    return value
+
+
+def _step(text):
+    value = _positive(text)
+    if value < MIN_DT:
+        raise argparse.ArgumentTypeError(f"{text!r} is below the smallest step, {MIN_DT:g} s")
     return value
 
 
@@ -85,8 +94,10 @@ def register(subparsers):
                    help=f"without PLAN: simulated time, s (default {DEFAULT_DURATION})")
     p.add_argument("--settle", type=_positive, metavar="S", default=1.0,
                    help="with PLAN: time the arm is held after the plan ends, s (default 1)")
-    p.add_argument("--dt", type=_positive, metavar="S", default=1e-3,
-                   help="simulator step, s (default 0.001)")
+    p.add_argument("--dt", type=_step, metavar="S", default=1e-3,
+                   help=f"simulator step, s: the result is sampled every step (a mode "
+                        f"change is located inside a step, whatever its length); at least "
+                        f"{MIN_DT:g} (default 0.001)")
     p.add_argument("--tolerance", action="store_true",
                    help="with PLAN: find the largest tracking error (a smooth arm "
                         "disturbance) at which the object still reaches the goal")
@@ -106,7 +117,7 @@ def _library(config_dir):
     from .config import ConfigError, load_library
     try:
         return load_library(config_dir)
-    except (ConfigError, FileNotFoundError) as exc:
+    except (ConfigError, OSError) as exc:
         raise UsageError(str(exc)) from None
 
 
@@ -137,6 +148,9 @@ def _print_final(res):
 
 
 def run(args) -> int:
+    # checks of the request that need no simulation, before any
+    if args.config is not None:
+        check_folder("--config", args.config)
     if args.plan is not None:
         for flag in ("swing", "object", "position", "duration"):
             if getattr(args, flag) is not None:
@@ -148,25 +162,33 @@ def run(args) -> int:
             if args.plot:
                 raise UsageError("--plot applies to a plain replay, not to --tolerance")
             return _run_tolerance(args)
+        if args.plot:
+            check_plot("--plot", args.plot)
         return _run_plan(args)
     for flag in ("tolerance", "frequency", "amplitudes"):
         if getattr(args, flag) not in (None, False):
             raise UsageError(f"--{flag} needs a PLAN to replay")
+    if args.plot:
+        check_plot("--plot", args.plot)
     return _run_swing(args)
 
 
 def _load_plan(args):
+    from .cli_plan import error_text
     from .plan import Plan
-    library = _library(args.config)
     try:
         plan = Plan.load(args.plan)
     except FileNotFoundError:
         raise UsageError(f"plan file {args.plan!r} not found") from None
+    except IsADirectoryError:
+        raise UsageError(f"{args.plan}: not a usable plan file (it is a folder)") from None
+    except OSError as exc:
+        raise UsageError(f"{args.plan}: cannot read it ({exc.strerror or exc})") from None
     except (ValueError, KeyError) as exc:
-        raise UsageError(f"{args.plan}: not a usable plan file ({exc})") from None
+        raise UsageError(f"{args.plan}: not a usable plan file ({error_text(exc)})") from None
     if plan.arm is None:
         raise UsageError(f"{args.plan}: the plan has no arm trajectory ({plan.message})")
-    return library, plan
+    return _library(args.config), plan
 
 
 def _run_tolerance(args) -> int:
@@ -212,8 +234,11 @@ def _run_plan(args) -> int:
     print(result.message)
     if args.plot:
         from .plotting import plot_simulation
-        path = plot_simulation(result.sim, args.plot, arm_motion=plan.arm,
-                               title=f"replay of {plan.task} (mu_true {mu_true:g})")
+        try:
+            path = plot_simulation(result.sim, args.plot, arm_motion=plan.arm,
+                                   title=f"replay of {plan.task} (mu_true {mu_true:g})")
+        except OSError as exc:
+            raise UsageError(f"--plot {args.plot}: cannot write it: {exc}") from None
         print(f"wrote {path}")
     return 0 if result.reached else 1
 
@@ -274,8 +299,11 @@ def _run_swing(args) -> int:
     _print_final(res)
     if args.plot:
         from .plotting import plot_simulation
-        path = plot_simulation(res, args.plot,
-                               title=f"{name} on {surface.name}: swing {accel:g} rad/s^2, "
-                                     f"mu_true {mu_true:g}")
+        try:
+            path = plot_simulation(res, args.plot,
+                                   title=f"{name} on {surface.name}: swing {accel:g} "
+                                         f"rad/s^2, mu_true {mu_true:g}")
+        except OSError as exc:
+            raise UsageError(f"--plot {args.plot}: cannot write it: {exc}") from None
         print(f"wrote {path}")
     return 0

@@ -9,6 +9,7 @@ to the problem object that produced them.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -200,12 +201,107 @@ class Plan:
 
     @classmethod
     def load(cls, path) -> "Plan":
+        """Read a plan file.  A file that is not JSON, not a ``dynmanip.plan/1`` object, or
+        whose keys do not have the types docs/plan-file.md gives them raises ValueError
+        naming what is wrong (OSError if it cannot be read at all)."""
         path = Path(path)
         try:
             d = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not a text file ({exc})") from None
+        if not isinstance(d, dict):
+            raise ValueError(f"expected a JSON object at the top level, got "
+                             f"{_json_type(d)}")
+        if d.get("schema") == SCHEMA:  # another schema: from_dict names it
+            _check_plan_dict(d)
         return cls.from_dict(d)
+
+
+def _json_type(x) -> str:
+    if x is None:
+        return "null"
+    if isinstance(x, bool):
+        return "a boolean"
+    if isinstance(x, (int, float)):
+        return f"the number {x!r}"
+    if isinstance(x, str):
+        return f"the string {x[:40]!r}"
+    return {list: "a list", dict: "an object"}.get(type(x), type(x).__name__)
+
+
+def _is_number(x, null=False) -> bool:
+    return (x is None and null) or (isinstance(x, (int, float)) and not isinstance(x, bool))
+
+
+def _check_plan_dict(d: dict):
+    """Raise ValueError unless ``d`` (a file's JSON, schema ``dynmanip.plan/1``) has the
+    shape docs/plan-file.md describes, as far as reading and replaying it relies on it: the
+    required keys, the type of every key present, and the trajectories' lists."""
+    for key, typ, what in (("task", str, "a string"), ("success", bool, "true or false"),
+                           ("message", str, "a string")):
+        if key not in d:
+            raise ValueError(f"missing key {key!r}")
+        if not isinstance(d[key], typ):
+            raise ValueError(f"{key!r}: expected {what}, got {_json_type(d[key])}")
+    for key, typ, what in (("spec", dict, "an object"), ("solution", dict, "an object"),
+                           ("phases", list, "a list"), ("solver", dict, "an object"),
+                           ("check", dict, "an object"), ("goal", dict, "an object"),
+                           ("parts", list, "a list")):
+        if key in d and not isinstance(d[key], typ):
+            raise ValueError(f"{key!r}: expected {what}, got {_json_type(d[key])}")
+    sol = d.get("solution", {})
+    if "mu" in sol and not _is_number(sol["mu"], null=True):
+        raise ValueError(f"'solution.mu': expected a number or null, got "
+                         f"{_json_type(sol['mu'])}")
+    if "knots" in sol and not (isinstance(sol["knots"], list)
+                               and all(_is_number(v) for v in sol["knots"])):
+        raise ValueError("'solution.knots': expected a list of numbers")
+    if "durations" in sol and not (isinstance(sol["durations"], dict)
+                                   and all(_is_number(v) for v in sol["durations"].values())):
+        raise ValueError("'solution.durations': expected an object of numbers")
+    for i, ph in enumerate(d.get("phases", [])):
+        if not isinstance(ph, dict):
+            raise ValueError(f"'phases[{i}]': expected an object, got {_json_type(ph)}")
+        for k in ("name", "mode", "surface"):
+            if k in ph and not isinstance(ph[k], str) and ph[k] is not None:
+                raise ValueError(f"'phases[{i}].{k}': expected a string, got "
+                                 f"{_json_type(ph[k])}")
+        for k in ("start", "end"):
+            if k in ph and not _is_number(ph[k]):
+                raise ValueError(f"'phases[{i}].{k}': expected a number, got "
+                                 f"{_json_type(ph[k])}")
+    pose = d.get("goal", {}).get("pose")
+    if pose is not None and not (isinstance(pose, list) and len(pose) == 3
+                                 and all(_is_number(v) for v in pose)):
+        got = f"{pose!r}"[:60] if isinstance(pose, list) else _json_type(pose)
+        raise ValueError(f"'goal.pose': expected [x, y, phi], three numbers, got {got}")
+    for key, fields, labels, null in (("arm_trajectory", ARM_FIELDS, "phase", False),
+                                      ("object_trajectory", OBJECT_FIELDS, "mode", True)):
+        traj = d.get(key)
+        if traj is None:
+            continue
+        if not isinstance(traj, dict):
+            raise ValueError(f"{key!r}: expected an object or null, got {_json_type(traj)}")
+        for k in fields + (labels,):
+            if k not in traj:
+                raise ValueError(f"'{key}.{k}': missing")
+            values = traj[k]
+            if not isinstance(values, list):
+                raise ValueError(f"'{key}.{k}': expected a list, got {_json_type(values)}")
+            if k == labels:
+                bad = [v for v in values if not isinstance(v, str)]
+                if bad:
+                    raise ValueError(f"'{key}.{k}': expected a list of strings, found "
+                                     f"{_json_type(bad[0])}")
+                continue
+            bad = [v for v in values if not _is_number(v, null=null)
+                   or not (null or math.isfinite(v))]
+            if bad:
+                raise ValueError(f"'{key}.{k}': expected a list of "
+                                 f"{'numbers' if null else 'finite numbers'}, found "
+                                 f"{_json_type(bad[0])}")
 
 
 def plain(x, digits=None):

@@ -20,6 +20,8 @@ bringup`` runs it until Ctrl-C::
 """
 from __future__ import annotations
 
+import contextlib
+import math
 import signal
 import sys
 import threading
@@ -52,22 +54,130 @@ def _node_class(name):
     raise ValueError(f"unknown node {name!r}; known: {', '.join(NODE_NAMES)}")
 
 
-def parse_param_assignments(items) -> dict:
+ROS_PARAMETERS = {"use_sim_time": bool}
+"""Parameters every rclpy node declares itself (the nodes refuse use_sim_time true)."""
+
+
+def parse_param_assignments(items, library=None) -> dict:
     """``['nsk_driver.mu_true=0.5', 'executor.feedforward=false']`` -> nested dict, values
-    parsed as YAML scalars (so 0.5 is a float, 1 an int, false a bool)."""
+    parsed as YAML scalars (so 0.5 is a float, 1 an int, false a bool).
+
+    Each name must be a parameter of its node (:data:`dynmanip_ros.params.TABLES`, the
+    planner's ``tasks.<task>.<field>`` overrides, ``use_sim_time``) and each value of its
+    type and in its range, as the node will check it: so a bad assignment is refused here,
+    before any node is brought up.  The planner's task parameters are checked against
+    ``library`` (default: the package's config).  Raises ValueError naming the assignment.
+    """
     import yaml
     out = {}
+    tables = {}
+    if library is None and any(item.replace(" ", "").startswith("planner.tasks.")
+                               for item in items or ()):
+        from dynmanip_core.config import load_library
+        library = load_library()
     for item in items or ():
         if "=" not in item or "." not in item.split("=", 1)[0]:
             raise ValueError(f"--param {item!r}: expected NODE.NAME=VALUE, e.g. "
                              "nsk_driver.mu_true=0.5")
         key, raw = item.split("=", 1)
         node, name = key.split(".", 1)
+        node, name = node.strip(), name.strip()
         if node not in NODE_NAMES:
             raise ValueError(f"--param {item!r}: unknown node {node!r}; known: "
                              f"{', '.join(NODE_NAMES)}")
-        out.setdefault(node, {})[name] = yaml.safe_load(raw)
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ValueError(f"--param {item!r}: {raw!r} is not a YAML value ({reason})") \
+                from None
+        if node not in tables:
+            tables[node] = _param_table(node, library)
+        out.setdefault(node, {})[name] = _checked_param(item, node, name, raw, value,
+                                                        tables[node])
+    if "planner" in out and any(k.startswith("tasks.") for k in out["planner"]):
+        _check_task_overrides(out["planner"], library)
     return out
+
+
+def _param_table(node, library) -> dict:
+    """name -> ParamSpec of the parameters ``node`` declares (with ``library``, for the
+    planner, its tasks' override parameters too)."""
+    from .params import TABLES
+    table = {spec.name: spec for spec in TABLES[node]}
+    if node == "planner" and library is not None:
+        from .planner_node import override_specs
+        for task in library.tasks.values():
+            for spec, _, _ in override_specs(library, task):
+                table[spec.name] = spec
+    return table
+
+
+def _checked_param(item, node, name, raw, value, table):
+    """The value of one ``--param`` assignment as its node will take it; ValueError if the
+    node would refuse it."""
+    if name == "config_dir":
+        raise ValueError(f"--param {item!r}: give the config folder with --config")
+    if name in ROS_PARAMETERS:
+        if not isinstance(value, ROS_PARAMETERS[name]):
+            raise ValueError(f"--param {item!r}: {name} must be a "
+                             f"{ROS_PARAMETERS[name].__name__}, got {value!r}")
+        from . import params
+        refusal = getattr(params, "SIM_TIME_REFUSAL", None)
+        if name == "use_sim_time" and value is True and refusal:
+            raise ValueError(f"--param {item!r}: {refusal}")
+        return value
+    spec = table.get(name)
+    if spec is None:
+        known = sorted(n for n in table if n != "config_dir")
+        fixed = [n for n in known if not n.startswith("tasks.")]
+        hint = (f"; and tasks.<task>.<field> ({len(known) - len(fixed)} of them, e.g. "
+                f"{next(n for n in known if n.startswith('tasks.'))})"
+                if len(fixed) < len(known) else "")
+        raise ValueError(f"--param {item!r}: unknown parameter {name!r} of node {node!r}; "
+                         f"known: {', '.join(fixed)}{hint}")
+    if spec.type is str and not isinstance(value, str):
+        value = raw.strip()  # a name or path that reads as a number is still text
+    elif spec.type is float and isinstance(value, str):
+        try:  # YAML 1.1 reads 1e3 as text; the node's type says it is a number
+            value = float(value)
+        except ValueError:
+            pass
+    value = spec.coerce(value, f"--param {item!r}")
+    reason = spec.validate(value)
+    if reason:
+        raise ValueError(f"--param {item!r}: {reason}")
+    if node == "planner" and name == "plan_dir":
+        from . import planner_node
+        problem = getattr(planner_node, "plan_dir_problem", None)
+        reason = problem(value) if problem is not None else None
+        if reason:
+            raise ValueError(f"--param {item!r}: plan_dir: {reason}")
+    return value
+
+
+def _check_task_overrides(values: dict, library):
+    """The planner's ``tasks.<task>.<field>`` parameters of each task together, applied to
+    the task as the planner will apply them (its geometry set up, as its parameter check
+    does); ValueError naming them."""
+    from dynmanip_core.planner import apply_overrides
+    from dynmanip_core.problem import ManipulationProblem
+    from .planner_node import override_specs
+    for task in library.tasks.values():
+        overrides = {}
+        for spec, path, default in override_specs(library, task):
+            if spec.name in values and values[spec.name] != default:
+                value = values[spec.name]
+                overrides[path] = None if (path == "mu_fixed" and value == 0.0) else value
+        if not overrides:
+            continue
+        try:
+            task = apply_overrides(task, overrides)
+            ManipulationProblem(library.arm, library.objects[task.object], task)
+        except (ValueError, KeyError) as exc:
+            msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+            names = ", ".join(f"planner.tasks.{task.name}.{p}" for p in overrides)
+            raise ValueError(f"--param {names}: {msg}") from None
 
 
 class Bringup:
@@ -184,8 +294,29 @@ class Bringup:
         return self.nodes[name]
 
 
+@contextlib.contextmanager
+def started(suite: "Bringup"):
+    """For the ``dynmanip`` command: ``with started(Bringup(...)) as suite``, as ``with
+    Bringup(...)``, but a node's refusal of its parameters or config as it starts (the
+    ValueError of :mod:`dynmanip_ros.params` and of the nodes' set-up, which names what was
+    refused) is raised as :class:`dynmanip_core.UsageError`: the command says it in one line
+    and exits with status 2.  The nodes already made are stopped first (``start`` does)."""
+    from dynmanip_core import UsageError
+    try:
+        suite.start()
+    except ValueError as exc:
+        raise UsageError(f"the nodes could not be brought up: {exc}") from None
+    try:
+        yield suite
+    finally:
+        suite.stop()
+
+
 def run_until_interrupted(config_dir=None, params=None, nodes=NODE_NAMES, duration=None):
-    """``dynmanip bringup``: run the nodes until Ctrl-C (or SIGTERM, or ``duration`` s)."""
+    """``dynmanip bringup``: run the nodes until Ctrl-C (or SIGTERM, or ``duration`` s, a
+    positive finite number)."""
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     stop = threading.Event()
 
     def handler(signum, frame):
@@ -193,7 +324,7 @@ def run_until_interrupted(config_dir=None, params=None, nodes=NODE_NAMES, durati
 
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with Bringup(nodes=nodes, config_dir=config_dir, params=params) as suite:
+        with started(Bringup(nodes=nodes, config_dir=config_dir, params=params)) as suite:
             names = ", ".join(suite.nodes)
             print(f"dynmanip bringup: {names} running (Ctrl-C to stop)", flush=True)
             deadline = None if duration is None else time.monotonic() + duration

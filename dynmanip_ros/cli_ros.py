@@ -9,8 +9,10 @@ and writes plots of planned versus executed arm and object angle to the output f
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -18,6 +20,17 @@ from dynmanip_core import UsageError
 
 PAPER_TASKS = ("snatch", "throw", "roll", "rolling_throw")
 DEMO_SEQUENCE = "demo"
+
+
+def _seconds(text):
+    """An argparse type: a positive finite number of seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number of seconds")
+    return value
 
 
 def register(subparsers):
@@ -28,7 +41,7 @@ def register(subparsers):
     _common(p)
     p.add_argument("--nodes", default="planner,executor,nsk_driver",
                    help="comma-separated subset of the nodes to run (default: all three)")
-    p.add_argument("--duration", type=float, default=None,
+    p.add_argument("--duration", type=_seconds, default=None, metavar="S",
                    help="stop after this many seconds (default: run until Ctrl-C)")
     p.set_defaults(func=run_bringup)
 
@@ -47,7 +60,7 @@ def register(subparsers):
     d.add_argument("--no-plots", action="store_true", help="do not draw plots")
     # The demo sequence plans in about 9 s inside the bring-up (the planner's worker
     # process; README); the default leaves room for a machine loaded many times over.
-    d.add_argument("--plan-timeout", type=float, default=900.0,
+    d.add_argument("--plan-timeout", type=_seconds, default=900.0, metavar="S",
                    help="longest wait for one plan, s (default: %(default)s)")
     d.set_defaults(func=run_demo)
 
@@ -58,12 +71,19 @@ def _common(p):
                    help="set a node parameter, e.g. nsk_driver.mu_true=1.2 (repeatable)")
 
 
-def _params(args):
+def _params(args, library=None, nodes=None):
+    """The ``--param`` assignments, each checked as its node will check it (and, with
+    ``nodes``, only for nodes that are brought up)."""
     from .bringup import parse_param_assignments
     try:
-        return parse_param_assignments(args.param)
+        params = parse_param_assignments(args.param, library=library)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    idle = [n for n in params if nodes is not None and n not in nodes]
+    if idle:
+        raise UsageError(f"--param {idle[0]}.*: node {idle[0]!r} is not brought up "
+                         f"(--nodes {','.join(nodes)})")
+    return params
 
 
 def _config(args):
@@ -75,6 +95,23 @@ def _config(args):
     return folder
 
 
+def _library(config):
+    """The task library and the nodes' parameter file of the config folder, checked before
+    any node is brought up (the nodes load them as they start)."""
+    from dynmanip_core import resources
+    from dynmanip_core.config import ConfigError, load_library
+
+    from .params import check_file
+    try:
+        library = load_library(config)
+        problems = check_file(config if config is not None else resources.config_dir())
+    except (ConfigError, ValueError, OSError) as exc:  # ConfigError is a ValueError
+        raise UsageError(str(exc)) from None
+    if problems:
+        raise UsageError(problems[0])
+    return library
+
+
 def run_bringup(args):
     from .bringup import NODE_NAMES, run_until_interrupted
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip())
@@ -82,42 +119,58 @@ def run_bringup(args):
     if unknown or not nodes:
         raise UsageError(f"--nodes {args.nodes!r}: unknown node(s) {', '.join(unknown)}; "
                          f"known: {', '.join(NODE_NAMES)}")
-    return run_until_interrupted(config_dir=_config(args), params=_params(args), nodes=nodes,
+    config = _config(args)
+    params = _params(args, _library(config), nodes)
+    return run_until_interrupted(config_dir=config, params=params, nodes=nodes,
                                  duration=args.duration)
+
+
+def _check_out_folder(flag, path):
+    """UsageError unless ``path`` is a folder that can be written in, or can be made."""
+    from dynmanip_core.cli_plan import check_output
+    folder = Path(path)
+    probe = folder
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        why = "is not a folder" if probe == folder else f"{str(probe)!r} is not a folder"
+        raise UsageError(f"{flag} {path}: {why}")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path}: folder {str(probe)!r} is not writable")
+    check_output(flag, folder / "demo.json")
 
 
 # ---------------------------------------------------------------------------------------
 # the demo
 
 def run_demo(args):
-    from dynmanip_core.config import load_library
-
-    from .bringup import Bringup
+    from .bringup import Bringup, started
     from .client import SuiteClient
 
+    # every check of the request before anything is brought up
     config = _config(args)
-    params = _params(args)
     names = [n.strip() for n in args.tasks.split(",") if n.strip()]
     if not names:
         raise UsageError("--tasks: give at least one task")
-    library = load_library(config)
+    library = _library(config)
+    params = _params(args, library)
     known = set(library.tasks) | set(library.sequences)
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise UsageError(f"--tasks: unknown task(s) {', '.join(map(repr, unknown))}; known: "
+                         f"{', '.join(sorted(known))}")
+    _check_out_folder("--out", args.out)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     records = []
     print(f"dynmanip demo: bringing up planner, executor and nsk_driver "
           f"(true mu {params.get('nsk_driver', {}).get('mu_true', library.world.mu_true)})",
           flush=True)
-    with Bringup(config_dir=config, params=params) as suite:
+    with started(Bringup(config_dir=config, params=params)) as suite:
         client = SuiteClient(suite, name="dynmanip_demo")
         if not client.wait_for(lambda: client.joint_states, 10.0):
             raise RuntimeError("no /joint_states from the driver within 10 s")
         for name in names:
-            if name not in known:
-                print(f"  {name}: not in config/tasks.yaml yet; skipped "
-                      f"(known: {', '.join(sorted(known))})", flush=True)
-                records.append({"task": name, "error": "not in config/tasks.yaml"})
-                continue
             print(f"  {name}: reset, plan, execute ...", flush=True)
             t0 = time.monotonic()
             rec = client.run_task(name, plan_timeout=args.plan_timeout)
@@ -135,8 +188,7 @@ def run_demo(args):
     summary = out / "demo.json"
     summary.write_text(json.dumps(records, indent=1, default=_plain_default))
     print(f"\nwrote {summary}" + ("" if args.no_plots else f" and plots in {out}/"))
-    ok = all(r.get("result", {}) and r["result"].get("success") for r in records
-             if r.get("error") != "not in config/tasks.yaml")
+    ok = all(r.get("result", {}) and r["result"].get("success") for r in records)
     return 0 if ok else 1
 
 
