@@ -60,9 +60,15 @@ def _serve(conn, config_dir):
         library = load_library(config_dir)
         warm_up()  # the compiled kernels, before the first request rather than in it
     except Exception as exc:
-        conn.send(("error", type(exc).__name__, str(exc), traceback.format_exc()))
+        try:
+            conn.send(("error", type(exc).__name__, str(exc), traceback.format_exc()))
+        except OSError:  # the parent went away meanwhile
+            pass
         return
-    conn.send(("ready",))
+    try:
+        conn.send(("ready",))
+    except OSError:  # the parent stopped before this child was ready: nothing to serve
+        return
 
     def progress(run):
         if isinstance(run, dict):

@@ -105,3 +105,15 @@ def test_a_config_folder_the_child_cannot_load_is_reported(tmp_path):
         with pytest.raises(PlanWorkerError, match="could not start") as info:
             w.plan("carry")
         assert str(tmp_path) in str(info.value)
+
+
+def test_a_child_whose_parent_left_before_it_was_ready_ends_quietly():
+    import socket
+    from multiprocessing.connection import Connection
+
+    from dynmanip_core.plan_worker import _serve
+    ours, theirs = socket.socketpair()
+    ours.close()  # the parent is gone before the child says it is ready
+    conn = Connection(theirs.detach())
+    _serve(conn, None)  # returns; no BrokenPipeError
+    conn.close()
