@@ -214,6 +214,12 @@ def check_limits(arm, traj: ArmTrajectory,
     if abs(traj.dtheta[k]) > vmax:
         problems.append(f"speed {traj.dtheta[k]:.3f} rad/s at t={traj.t[k]:.3f} s exceeds the "
                         f"motor limit {arm.motor.max_speed} rad/s")
+    amax = arm.motor.peak_torque / arm.inertia * (1 + tolerance)
+    k = int(np.argmax(np.abs(traj.ddtheta)))
+    if abs(traj.ddtheta[k]) > amax:
+        problems.append(f"acceleration {traj.ddtheta[k]:.1f} rad/s^2 at t={traj.t[k]:.3f} s "
+                        f"exceeds what the peak torque gives the arm, "
+                        f"{arm.motor.peak_torque / arm.inertia:.1f} rad/s^2")
     tmax = arm.motor.peak_torque * (1 + tolerance)
     k = int(np.argmax(np.abs(traj.effort)))
     if abs(traj.effort[k]) > tmax:

@@ -144,8 +144,14 @@ def arm_to_joint_trajectory(arm: ArmTrajectory, joint: str, rate: float, stamp: 
     return msg
 
 
+MAX_PLAN_POINTS = 200_000  # 400 s at the planner's 500 Hz: the shipped plans have a few 1000
+MAX_PLAN_STEPS = 2_000  # acceleration steps (point pairs 1 us apart): a plan has a few
+
+
 def joint_trajectory_to_arm(msg: JointTrajectory, joint: str) -> ArmTrajectory:
     """The arm trajectory in a planned JointTrajectory; ValueError naming what is wrong."""
+    if len(msg.points) > MAX_PLAN_POINTS:
+        raise ValueError(f"trajectory has {len(msg.points)} points; at most {MAX_PLAN_POINTS}")
     if list(msg.joint_names) != [joint]:
         raise ValueError(f"trajectory joint_names {brief(list(msg.joint_names))} != "
                          f"[{joint!r}]")
@@ -168,6 +174,10 @@ def joint_trajectory_to_arm(msg: JointTrajectory, joint: str) -> ArmTrajectory:
             raise ValueError(f"trajectory {name} holds non-finite values")
     if np.any(np.diff(t) <= 0):
         raise ValueError("trajectory time_from_start must increase strictly")
+    steps = int(np.count_nonzero(np.diff(t) < 1e-5))
+    if steps > MAX_PLAN_STEPS:
+        raise ValueError(f"trajectory has {steps} acceleration steps (points less than 10 us "
+                         f"apart); at most {MAX_PLAN_STEPS}")
     return ArmTrajectory(t=t - t[0], theta=arr["positions"], dtheta=arr["velocities"],
                          ddtheta=arr["accelerations"], effort=arr["effort"],
                          phase=[""] * len(t))
@@ -320,10 +330,18 @@ def odometry_msg(state: dict, stamp: Time, frame_id: str, child_frame_id: str,
 
 
 def odometry_values(msg: Odometry) -> dict:
-    """{'x', 'y', 'phi', 'dx', 'dy', 'dphi'} of an Odometry (phi in (-pi, pi])."""
+    """{'x', 'y', 'phi', 'dx', 'dy', 'dphi'} of an Odometry (phi in (-pi, pi]); ValueError
+    when one of them, or the orientation, is not finite."""
     p, tw = msg.pose.pose, msg.twist.twist
-    return {"x": p.position.x, "y": p.position.y, "phi": quaternion_yaw(p.orientation),
-            "dx": tw.linear.x, "dy": tw.linear.y, "dphi": tw.angular.z}
+    q = p.orientation
+    if not all(math.isfinite(v) for v in (q.x, q.y, q.z, q.w)):
+        raise ValueError("odometry orientation holds non-finite values")
+    out = {"x": p.position.x, "y": p.position.y, "phi": quaternion_yaw(p.orientation),
+           "dx": tw.linear.x, "dy": tw.linear.y, "dphi": tw.angular.z}
+    bad = [k for k, v in out.items() if not math.isfinite(v)]
+    if bad:
+        raise ValueError(f"odometry {', '.join(bad)} not finite")
+    return out
 
 
 # ---------------------------------------------------------------------------------------

@@ -52,6 +52,30 @@ COMMAND_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 ACTIVE = ("running", "stopping", "settling")
 
 
+STAMP_WINDOW = 5.0  # s: a measurement stamped further from the clock is not the drive's now
+
+
+def _finite(v) -> bool:
+    """A finite number (not a bool) that a float holds."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # an int beyond any float
+        return False
+
+
+def _json_object(data: str) -> dict:
+    """The JSON object in a message's text; ValueError naming what it is instead."""
+    try:
+        value = json.loads(data)
+    except (ValueError, RecursionError) as exc:
+        raise ValueError(f"not JSON ({str(exc)[:80]})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"not a JSON object but {type(value).__name__} {cv.brief(value)}")
+    return value
+
+
 @dataclasses.dataclass
 class Run:
     """One execution: what was asked, how it went."""
@@ -71,6 +95,7 @@ class Run:
     settle: SettleDetector | None = None
     deadline: float = math.inf
     final_pose: list | None = None
+    feedforward: bool = True  # as the parameter was at execute (a change applies to the next)
 
 
 class ExecutorNode(Node):
@@ -88,6 +113,8 @@ class ExecutorNode(Node):
 
         self.plan = None  # {"traj", "stamp"}
         self.plan_error = ""
+        self.ignored = {}  # topic -> messages refused as malformed or out of place
+        self.last_ignored = ""
         self.paths = {}  # plan stamp -> path samples
         self.infos = {}  # plan stamp -> plan_info dict
         self.joint_state = None  # (t, theta, dtheta, effort, received_at)
@@ -152,39 +179,61 @@ class ExecutorNode(Node):
     def path_callback(self, msg):
         if msg.poses:
             try:
+                if msg.header.frame_id != self.p["frame_id"]:
+                    raise ValueError(f"frame_id {cv.brief(msg.header.frame_id)} is not "
+                                     f"{self.p['frame_id']!r}")
+                cv.check_time_field(msg.header.stamp, "header.stamp")
                 samples = cv.path_to_samples(msg)
             except ValueError as exc:
-                self.get_logger().warning(f"ignored malformed /planner/object_path: {exc}")
+                self._ignore("/planner/object_path", exc)
                 return
-            self.paths[cv.stamp_ns(msg.header.stamp)] = samples
-            self._forget_old(self.paths)
+            self._keep(self.paths, cv.stamp_ns(msg.header.stamp), samples)
 
     def plan_info_callback(self, msg):
         try:
-            info = json.loads(msg.data)
+            info = _json_object(msg.data)
+            stamp = info.get("stamp")
+            if not (isinstance(stamp, int) and not isinstance(stamp, bool) and stamp > 0):
+                raise ValueError(f"stamp {cv.brief(stamp)} is not a positive integer (ns)")
             goal = info.get("goal_pose")
-            if goal is not None and not (
-                    isinstance(goal, list) and len(goal) == 3
-                    and all(isinstance(v, (int, float)) and math.isfinite(v) for v in goal)):
-                raise ValueError(f"goal_pose {goal!r} is not 3 finite numbers (x, y, phi)")
-            self.infos[int(info["stamp"])] = info
-            self._forget_old(self.infos)
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            self.get_logger().warning(f"ignored malformed /planner/plan_info: {exc}")
+            if goal is not None and not (isinstance(goal, list) and len(goal) == 3
+                                         and all(_finite(v) for v in goal)):
+                raise ValueError(f"goal_pose {cv.brief(goal)} is not 3 finite numbers (x, y, "
+                                 f"phi)")
+            for key in ("releases", "touchdowns"):
+                times = info.get(key, [])
+                if not (isinstance(times, list) and all(_finite(v) for v in times)):
+                    raise ValueError(f"{key} {cv.brief(times)} is not a list of finite times")
+            self._keep(self.infos, stamp, info)
+        except ValueError as exc:
+            self._ignore("/planner/plan_info", exc)
+
+    def _ignore(self, topic, why):
+        """A message refused: counted per topic (diagnostics ``ignored``) and logged."""
+        self.ignored[topic] = self.ignored.get(topic, 0) + 1
+        self.last_ignored = f"{topic}: {why}"
+        self.get_logger().warning(f"ignored {topic}: {why}", throttle_duration_sec=2.0)
 
     @staticmethod
-    def _forget_old(d, keep=8):
-        for k in sorted(d)[:-keep]:
-            del d[k]
+    def _keep(d, key, value, keep=8):
+        """d[key] = value, keeping the ``keep`` latest to arrive (not the latest stamps: a
+        message stamped far ahead must not push out the plan that is about to run)."""
+        d.pop(key, None)
+        d[key] = value
+        while len(d) > keep:
+            del d[next(iter(d))]
 
     def joint_state_callback(self, msg):
         try:
             theta, dtheta, effort = cv.joint_state_values(msg, self.joint)
         except (ValueError, IndexError) as exc:
-            self.get_logger().warning(f"ignored /joint_states: {exc}",
-                                      throttle_duration_sec=2.0)
+            self._ignore("/joint_states", exc)
             return
         t = cv.from_stamp(msg.header.stamp, self.epoch_ns)
+        reason = self._stamp_problem(msg.header.stamp, t)
+        if reason:
+            self._ignore("/joint_states", reason)
+            return
         self.joint_state = (t, theta, dtheta, effort, self._now())
         run = self.run
         if run is None or self.schedule is None or t < run.t_start:
@@ -195,9 +244,32 @@ class ExecutorNode(Node):
             self._safe_stop(f"tracking error {error:+.4f} rad at t={t - run.t_start:.3f} s "
                             f"exceeds tracking_error_limit {self.p['tracking_error_limit']} rad")
 
+    def _stamp_problem(self, stamp, t):
+        """Why a measurement stamped ``stamp`` (local time t) is not one of the drive's now,
+        or None: its nanosec invalid, or its time more than STAMP_WINDOW from the clock."""
+        try:
+            cv.check_time_field(stamp, "header.stamp")
+        except ValueError as exc:
+            return str(exc)
+        off = t - self._now()
+        if abs(off) > STAMP_WINDOW:
+            return (f"stamped {abs(off):.1f} s {'ahead of' if off > 0 else 'behind'} the "
+                    f"clock (more than {STAMP_WINDOW} s)")
+        return None
+
     def odom_callback(self, msg):
-        v = cv.odometry_values(msg)
         t = cv.from_stamp(msg.header.stamp, self.epoch_ns)
+        try:
+            if msg.header.frame_id != self.p["frame_id"]:
+                raise ValueError(f"frame_id {cv.brief(msg.header.frame_id)} is not "
+                                 f"{self.p['frame_id']!r}")
+            reason = self._stamp_problem(msg.header.stamp, t)
+            if reason:
+                raise ValueError(reason)
+            v = cv.odometry_values(msg)
+        except ValueError as exc:
+            self._ignore("/object/odom", exc)
+            return
         self.odom = (t, v)
         run = self.run
         if run is not None and run.state == "settling" and run.settle is not None:
@@ -207,16 +279,25 @@ class ExecutorNode(Node):
 
     def contact_callback(self, msg):
         try:
-            c = json.loads(msg.data)
-        except ValueError:
-            c = {"mode": msg.data, "surface": ""}
+            c = _json_object(msg.data)
+            for key in ("mode", "surface"):
+                if not isinstance(c.get(key, ""), str):
+                    raise ValueError(f"{key} {cv.brief(c[key])} is not a string")
+            stamp = c.get("stamp")
+            if stamp is not None and not (isinstance(stamp, int)
+                                          and not isinstance(stamp, bool) and stamp > 0):
+                raise ValueError(f"stamp {cv.brief(stamp)} is not a positive integer (ns)")
+        except ValueError as exc:
+            self._ignore("/object/contact", exc)
+            return
+        c = {**c, "mode": c.get("mode", "")[:80], "surface": c.get("surface", "")[:80]}
         self.contact = c
         run = self.run
         if run is not None:
-            key = [c.get("mode", ""), c.get("surface", "")]
+            key = [c["mode"], c["surface"]]
             if not run.modes or run.modes[-1][1:] != key:
                 stamp = c.get("stamp")
-                t = (int(stamp) - self.epoch_ns) * 1e-9 if stamp else self._now()
+                t = (stamp - self.epoch_ns) * 1e-9 if stamp else self._now()
                 run.modes.append([round(t - run.t_start, 4)] + key)
 
     # ------------------------------------------------------------------ services
@@ -264,7 +345,7 @@ class ExecutorNode(Node):
             goal = [float(path["x"][-1]), float(path["y"][-1]), float(path["phi"][-1])]
         self.run = Run(id=self.runs, task=str(info.get("task", "")),
                        plan_stamp=self.plan["stamp"], t_start=t_start, t_plan_end=t_end,
-                       goal=goal)
+                       goal=goal, feedforward=bool(self.p["feedforward"]))
         if self.contact is not None:
             self.run.modes.append([0.0, self.contact.get("mode", ""),
                                    self.contact.get("surface", "")])
@@ -362,7 +443,8 @@ class ExecutorNode(Node):
             lag = self.arm.motor.torque_lag if self.p["lag_compensation"] else 0.0
             pts = self.schedule.setpoints(self.next_t, now + self.p["lookahead"],
                                           1.0 / self.p["rate"], lag)
-            feedforward = self.p["feedforward"]
+            feedforward = self.run.feedforward if self.run is not None \
+                else self.p["feedforward"]
             for sp in pts:
                 if not feedforward:
                     sp = dataclasses.replace(sp, effort=0.0)
@@ -445,7 +527,7 @@ class ExecutorNode(Node):
             "object": {"final_pose": run.final_pose, "goal_pose": run.goal,
                        "position_error": dist, "angle_error": dang},
             "contact_modes": run.modes[-20:],
-            "feedforward": self.p["feedforward"],
+            "feedforward": run.feedforward,
         }
         self.last_result = result
         if self.run is run:
@@ -466,6 +548,7 @@ class ExecutorNode(Node):
                   "plan_stamp": self.plan["stamp"] if self.plan else 0,
                   "plan_duration": self.plan["traj"].duration if self.plan else 0.0,
                   "rejected_plans": self.rejected_plans, "plan_error": self.plan_error,
+                  "ignored": dict(self.ignored), "last_ignored": self.last_ignored,
                   "runs": self.runs}
         if run is not None:
             now = self._now()

@@ -127,7 +127,8 @@ EXECUTOR = COMMON + [
               "arm angle exceeds this, rad", (1e-4, 3.2)),
     ParamSpec("brake_fraction", float, "safe stop: brake with this fraction of the peak "
               "torque", (0.05, 1.0)),
-    ParamSpec("feedforward", bool, "send the plan's feed-forward torque (false: PD alone)"),
+    ParamSpec("feedforward", bool, "send the plan's feed-forward torque (false: PD alone); "
+              "a change applies from the next execute"),
     ParamSpec("lag_compensation", bool, "sample the feed-forward one torque-loop time "
               "constant ahead"),
     ParamSpec("settle_window", float, "the object counts as settled after resting this "

@@ -120,9 +120,14 @@ def test_check_limits_names_each_broken_limit(arm):
     strong = ArmTrajectory(t=ok.t, theta=ok.theta, dtheta=ok.dtheta, ddtheta=ok.ddtheta,
                            effort=np.full_like(ok.t, 200.0), phase=ok.phase)
     far = traj_from(lambda t: (4.0 + 0 * t, 0 * t, 0 * t), 0.1)
+    jerky = ArmTrajectory(t=ok.t, theta=ok.theta, dtheta=ok.dtheta,
+                          ddtheta=np.where(ok.t > 0.5, 1e6, ok.ddtheta), effort=ok.effort,
+                          phase=ok.phase)  # its brake would ask for 1e6 x the arm's inertia
     cases = [(fast, "exceeds the motor limit 10.0 rad/s"),
              (strong, "exceeds the peak torque 150.0 N m"),
-             (far, "leaves the joint limits")]
+             (far, "leaves the joint limits"),
+             (jerky, f"exceeds what the peak torque gives the arm, "
+                     f"{arm.motor.peak_torque / arm.inertia:.1f} rad/s^2")]
     for traj, message in cases:
         problems = check_limits(arm, traj)
         assert len(problems) == 1 and message in problems[0], problems

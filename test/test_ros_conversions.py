@@ -125,6 +125,29 @@ def test_a_malformed_joint_state_is_refused(kw, message):
         cv.joint_state_values(msg, "arm_joint")
 
 
+def test_a_plan_with_too_many_points_or_steps_is_refused(monkeypatch):
+    t = np.arange(0.0, 0.1, 0.002)
+    arm = ArmTrajectory(t=t, theta=t, dtheta=0 * t + 1, ddtheta=0 * t, effort=0 * t,
+                        phase=["g1"] * len(t))
+    msg = cv.arm_to_joint_trajectory(arm, "arm_joint", 500.0, Time(sec=1), "world")
+    monkeypatch.setattr(cv, "MAX_PLAN_POINTS", 20)
+    with pytest.raises(ValueError, match=r"trajectory has \d+ points; at most 20"):
+        cv.joint_trajectory_to_arm(msg, "arm_joint")
+    monkeypatch.setattr(cv, "MAX_PLAN_POINTS", 10_000)
+    monkeypatch.setattr(cv, "MAX_PLAN_STEPS", 0)
+    msg.points[5].time_from_start = cv.duration_msg(
+        cv.duration_s(msg.points[4].time_from_start) + 1e-6)
+    with pytest.raises(ValueError, match="1 acceleration steps .*; at most 0"):
+        cv.joint_trajectory_to_arm(msg, "arm_joint")
+
+
+def test_odometry_that_is_not_finite_is_refused():
+    state = {"x": 0.1, "y": float("nan"), "phi": 3.0, "dx": 0.0, "dy": 0.0, "dphi": 0.0}
+    msg = cv.odometry_msg(state, Time(sec=1), "world", "object", 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="odometry y not finite"):
+        cv.odometry_values(msg)
+
+
 def test_object_path_keeps_times_and_unwrapped_angle():
     t = np.linspace(0.0, 1.0, 101)
     phi = -4.0 * t  # more than half a turn: yaw wraps, the samples unwrap it

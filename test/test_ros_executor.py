@@ -139,6 +139,82 @@ def test_a_malformed_plan_info_is_ignored(suite, data):
     assert 5 not in executor.infos
 
 
+@pytest.mark.parametrize("data", ['5', '[1]', 'null', '{"stamp": "x"}',
+                                  '{"stamp": Infinity}', '{"mode": 5}',
+                                  '[' * 100_000 + ']' * 100_000])
+def test_a_malformed_contact_message_is_ignored(suite, data):
+    s, _ = suite
+    executor = s["executor"]
+    before = executor.ignored.get("/object/contact", 0)
+    executor.contact_callback(String(data=data))  # raised, killing the node, before
+    assert executor.ignored["/object/contact"] == before + 1
+
+
+@pytest.mark.parametrize("data", ['{"stamp": Infinity}', '{"stamp": 5.5}',
+                                  '{"stamp": 5, "goal_pose": [1.0, 1' + '0' * 400 + ', 2.0]}',
+                                  '{"stamp": 5, "releases": 5}',
+                                  '{"stamp": 5, "touchdowns": ["a"]}',
+                                  '[' * 100_000 + ']' * 100_000])
+def test_a_plan_info_that_would_break_a_later_judgement_is_ignored(suite, data):
+    s, _ = suite
+    executor = s["executor"]
+    executor.infos.pop(5, None)
+    executor.plan_info_callback(String(data=data))
+    assert 5 not in executor.infos
+
+
+def test_plan_infos_stamped_far_ahead_do_not_push_out_the_latest(suite):
+    s, _ = suite
+    executor = s["executor"]
+    for k in range(9):
+        executor.plan_info_callback(String(data=f'{{"stamp": {9 * 10 ** 18 + k}}}'))
+    executor.plan_info_callback(String(data='{"stamp": 77, "task": "carry"}'))
+    assert executor.infos[77]["task"] == "carry"  # kept: the latest to arrive
+    assert len(executor.infos) == 8
+
+
+def test_measurements_in_the_wrong_frame_or_far_from_the_clock_are_ignored(suite, library):
+    s, _ = suite
+    executor = s["executor"]
+    now = executor.get_clock().now()
+    state = {"x": 0.1, "y": 0.2, "phi": 0.0, "dx": 0.0, "dy": 0.0, "dphi": 0.0}
+    counts = dict(executor.ignored)
+    far = Time(sec=now.to_msg().sec + 86400)
+    for stamp, frame, why in ((now.to_msg(), "camera_link", "frame_id 'camera_link' is not"),
+                              (far, "world", "s ahead of the clock")):
+        executor.odom_callback(cv.odometry_msg(state, stamp, frame, "object", 0, 0, 0, 0))
+        assert why in executor.last_ignored, executor.last_ignored
+    assert executor.ignored["/object/odom"] == counts.get("/object/odom", 0) + 2
+    old = Time(sec=now.to_msg().sec - 3600)
+    executor.joint_state_callback(cv.joint_state_msg("arm_joint", old, 1.0, 0.0, 0.0))
+    assert "s behind the clock" in executor.last_ignored, executor.last_ignored
+    bad_ns = now.to_msg()
+    bad_ns.nanosec = 4_000_000_000
+    executor.joint_state_callback(cv.joint_state_msg("arm_joint", bad_ns, 1.0, 0.0, 0.0))
+    assert "nanosec is 4000000000" in executor.last_ignored, executor.last_ignored
+    assert executor.ignored["/joint_states"] == counts.get("/joint_states", 0) + 2
+    plan = grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3)))
+    path = cv.object_to_path(plan.object, Time(sec=8), "base_link")
+    executor.path_callback(path)
+    assert cv.stamp_ns(Time(sec=8)) not in executor.paths
+    assert "frame_id 'base_link' is not 'world'" in executor.last_ignored
+
+
+def test_a_feedforward_change_applies_from_the_next_run(suite, library):
+    _, client = suite
+    reset(client)
+    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3))))
+    ok, msg = client.call("/executor/execute")
+    assert ok, msg
+    time.sleep(msg["starts_in"] + 0.3)
+    set_param(suite, "executor", "feedforward", False)
+    try:
+        result = client.wait_result(msg["run"], 10.0)
+    finally:
+        set_param(suite, "executor", "feedforward", True)
+    assert result["success"] and result["feedforward"] is True
+
+
 def test_an_object_path_with_a_non_finite_pose_is_ignored(suite, library):
     s, _ = suite
     executor = s["executor"]
