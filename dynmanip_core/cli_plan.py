@@ -49,19 +49,13 @@ def output_problem(path) -> str | None:
     """Why a file cannot be written at ``path``, or None: it is a folder, or not writable,
     or the nearest existing folder above it is not a folder or not writable (the folders in
     between are made when the file is written)."""
+    from .resources import folder_problem
     path = Path(path)
     if path.is_dir():
         return "is a folder"
     if path.exists() or path.is_symlink():
         return None if os.access(path, os.W_OK) else "is not writable"
-    probe = path.parent
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if not probe.is_dir():
-        return f"{str(probe)!r} is not a folder"
-    if not os.access(probe, os.W_OK | os.X_OK):
-        return f"folder {str(probe)!r} is not writable"
-    return None
+    return folder_problem(path.parent)
 
 
 def check_output(flag: str, path):

@@ -29,7 +29,8 @@ DEFAULT_DURATION = 1.0  # s
 MIN_DT = 1e-5  # s: the smallest --dt (the simulator records every step: 1e5 samples a second)
 
 
-def _positive(text):
+def positive_number(text):
+    """An argparse type: a positive finite number (also the ROS commands' seconds)."""
     try:
         value = float(text)
     except ValueError:
@@ -50,7 +51,7 @@ def _finite(text):
 
 
 def _step(text):
-    value = _positive(text)
+    value = positive_number(text)
     if value < MIN_DT:
         raise argparse.ArgumentTypeError(f"{text!r} is below the smallest step, {MIN_DT:g} s")
     return value
@@ -80,7 +81,7 @@ def register(subparsers):
     p.add_argument("--swing", type=_finite, metavar="ACCEL", default=None,
                    help=f"without PLAN: constant arm acceleration, rad/s^2 (default "
                         f"{DEFAULT_SWING})")
-    p.add_argument("--mu-true", type=_positive, metavar="MU", default=None,
+    p.add_argument("--mu-true", type=positive_number, metavar="MU", default=None,
                    help="true friction coefficient (default: config/world.yaml)")
     p.add_argument("--object", metavar="NAME", default=None,
                    help="without PLAN: object from config/objects.yaml (default: block, or "
@@ -90,9 +91,9 @@ def register(subparsers):
     p.add_argument("--position", type=_finite, metavar="S", default=None,
                    help="without PLAN: arc length (m) of the object's centre along the "
                         "surface (default: 3/4 of its length)")
-    p.add_argument("--duration", type=_positive, metavar="S", default=None,
+    p.add_argument("--duration", type=positive_number, metavar="S", default=None,
                    help=f"without PLAN: simulated time, s (default {DEFAULT_DURATION})")
-    p.add_argument("--settle", type=_positive, metavar="S", default=1.0,
+    p.add_argument("--settle", type=positive_number, metavar="S", default=1.0,
                    help="with PLAN: time the arm is held after the plan ends, s (default 1)")
     p.add_argument("--dt", type=_step, metavar="S", default=1e-3,
                    help=f"simulator step, s: the result is sampled every step (a mode "
@@ -101,7 +102,7 @@ def register(subparsers):
     p.add_argument("--tolerance", action="store_true",
                    help="with PLAN: find the largest tracking error (a smooth arm "
                         "disturbance) at which the object still reaches the goal")
-    p.add_argument("--frequency", type=_positive, metavar="F", default=None,
+    p.add_argument("--frequency", type=positive_number, metavar="F", default=None,
                    help="with --tolerance: frequency of the disturbance, Hz (default 4)")
     p.add_argument("--amplitudes", type=_amplitudes, metavar="A,B,...", default=None,
                    help="with --tolerance: peak disturbances to try, mrad, ascending "

@@ -55,3 +55,17 @@ def config_dir() -> Path:
             return candidate
     raise FileNotFoundError("dynmanip config folder not found; tried: "
                             + ", ".join(str(c) for c in candidates))
+
+
+def folder_problem(path) -> str | None:
+    """Why ``path`` cannot be, or be made, a folder to write files in, or None: the nearest
+    folder at or above it that exists must be a writable folder (the ones below it are made
+    when a file is written)."""
+    probe = Path(path)
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"{str(probe)!r} is not a folder"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"folder {str(probe)!r} is not writable"
+    return None

@@ -9,7 +9,6 @@ and writes plots of planned versus executed arm and object angle to the output f
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -24,13 +23,8 @@ DEMO_SEQUENCE = "demo"
 
 def _seconds(text):
     """An argparse type: a positive finite number of seconds."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number of seconds")
-    return value
+    from dynmanip_core.cli_simulate import positive_number
+    return positive_number(text)
 
 
 def register(subparsers):

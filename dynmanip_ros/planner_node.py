@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import os
 import threading
 import time
 import traceback
@@ -111,17 +110,8 @@ def plan_dir_problem(value: str):
     it that exists, must be a writable folder), or None.  Empty: plans are not saved."""
     if not value:
         return None
-    path = Path(value).expanduser()
-    probe = path
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if not probe.is_dir():
-        return f"{str(probe)!r} is not a folder, so {str(path)!r} cannot be one"
-    if not os.access(probe, os.W_OK | os.X_OK):
-        return f"{str(probe)!r} is not writable"
-    return None
+    from dynmanip_core.resources import folder_problem
+    return folder_problem(Path(value).expanduser())
 
 
 class PlannerNode(Node):

@@ -2,15 +2,12 @@
 (config/*.yaml), the planner's options from Python (problem.check_options) and overridden task
 fields (planner.apply_overrides, the CLI's ``--set``).  Bad input is refused with a message
 naming the file, key or field, the value and what is allowed; nothing valid is refused."""
-import copy
 import dataclasses
 import math
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from dynmanip_core import config
 from dynmanip_core.config import ConfigError, check_task, load_library
@@ -19,20 +16,9 @@ from dynmanip_core.planner import apply_overrides
 from dynmanip_core.problem import (PLANNER_DEFAULTS, PLANNER_RANGES, SUPPORTED_PHASES,
                                    ManipulationProblem, check_options)
 
-REPO_CONFIG = Path(__file__).resolve().parent.parent / "config"
-STEMS = ("arm", "objects", "tasks", "world")
+from test_config import REPO_CONFIG, shipped_docs, write_docs  # test/, beside this file
+
 LIB = load_library(REPO_CONFIG)
-
-
-def shipped_docs():
-    return {stem: yaml.safe_load((REPO_CONFIG / f"{stem}.yaml").read_text()) for stem in STEMS}
-
-
-def write_docs(folder, docs):
-    folder.mkdir(parents=True, exist_ok=True)
-    for stem, doc in docs.items():
-        (folder / f"{stem}.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
-    return folder
 
 
 def refused(tmp_path, docs, stem, key, pattern):
