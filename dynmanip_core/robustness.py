@@ -24,7 +24,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from .simulator import replay_plan
+import numpy as np
+
+from .simulator import _is_real, replay_plan
 
 # rad: peak disturbances tried, smallest first (0.1 mrad to 20 mrad)
 DEFAULT_AMPLITUDES = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
@@ -35,8 +37,13 @@ DEFAULT_PHASES = (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)
 def disturbance(amplitude: float, frequency: float, phase: float, t0: float, duration: float):
     """The callable t -> (e, e', e'') of the module docstring (rad, rad/s, rad/s^2)."""
     for name, value in (("amplitude", amplitude), ("frequency", frequency),
+                        ("duration", duration), ("phase", phase), ("t0", t0)):
+        if not _is_real(value):
+            raise TypeError(f"{name} must be a real number, got {value!r} of type "
+                            f"{type(value).__name__}")
+    for name, value in (("amplitude", amplitude), ("frequency", frequency),
                         ("duration", duration)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        if not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     if not frequency > 0:
         raise ValueError(f"frequency must be positive (Hz), got {frequency!r}")
@@ -59,6 +66,23 @@ def disturbance(amplitude: float, frequency: float, phase: float, t0: float, dur
         return A * w * g, A * (w1 * g + w * g1), A * (w2 * g + 2.0 * w1 * g1 + w * g2)
 
     return offset
+
+
+def _numbers(name, values, unit) -> list:
+    """The entries of ``values`` (a sequence of real numbers) as a list; TypeError naming
+    ``name`` for a string, a single number or an entry that is not a real number."""
+    if isinstance(values, (str, bytes)) or _is_real(values):
+        raise TypeError(f"{name} must be a sequence of numbers ({unit}), got {values!r}")
+    try:
+        items = list(values)
+    except TypeError:
+        raise TypeError(f"{name} must be a sequence of numbers ({unit}), got {values!r} of "
+                        f"type {type(values).__name__}") from None
+    for v in items:
+        if not _is_real(v):
+            raise TypeError(f"{name} must be a sequence of numbers ({unit}), got {values!r} "
+                            f"with {v!r} of type {type(v).__name__}")
+    return items
 
 
 @dataclass
@@ -104,15 +128,31 @@ def tracking_tolerance(plan, library, mu_true: float, amplitudes=DEFAULT_AMPLITU
                        progress=None, stop_at_failure: bool = True, **replay_kw) -> Tolerance:
     """Replay ``plan`` disturbed by :func:`disturbance` for each amplitude (ascending) and
     phase; see :class:`Tolerance`.  ``progress`` is called with each amplitude's trials.
-    With ``stop_at_failure`` the ladder stops at the first amplitude that misses."""
-    amps = [float(a) for a in amplitudes]
+    With ``stop_at_failure`` the ladder stops at the first amplitude that misses.  Every
+    argument is checked before the first replay: amplitudes positive finite numbers (rad) in
+    ascending order, phases finite numbers (rad), frequency a positive finite number (Hz)."""
+    amps = [float(a) for a in _numbers("amplitudes", amplitudes, "rad")]
     if not amps or any(not (math.isfinite(a) and a > 0) for a in amps):
         raise ValueError(f"amplitudes must be positive finite numbers (rad), got "
                          f"{list(amplitudes)!r}")
     if amps != sorted(amps):
         raise ValueError(f"amplitudes must be in ascending order, got {amps!r}")
-    if not phases:
+    phs = _numbers("phases", phases, "rad")
+    if not phs:
         raise ValueError("phases must not be empty")
+    if not all(math.isfinite(p) for p in phs):
+        raise ValueError(f"phases must be finite numbers (rad), got {list(phases)!r}")
+    if not _is_real(frequency):
+        raise TypeError(f"frequency must be a real number (Hz), got {frequency!r} of type "
+                        f"{type(frequency).__name__}")
+    if not (math.isfinite(frequency) and frequency > 0):
+        raise ValueError(f"frequency must be a positive finite number (Hz), got {frequency!r}")
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress must be None or a callable taking each amplitude's trials, "
+                        f"got {progress!r} of type {type(progress).__name__}")
+    if not isinstance(stop_at_failure, (bool, np.bool_)):
+        raise TypeError(f"stop_at_failure must be True or False, got {stop_at_failure!r} of "
+                        f"type {type(stop_at_failure).__name__}")
     if plan.arm is None:
         raise ValueError(f"plan {plan.task!r} has no arm trajectory ({plan.message})")
     t0, duration = float(plan.arm.t[0]), float(plan.arm.duration)
@@ -128,7 +168,7 @@ def tracking_tolerance(plan, library, mu_true: float, amplitudes=DEFAULT_AMPLITU
     out.tolerated = 0.0
     passing = True
     for a in amps:
-        row = [trial(a, ph) for ph in phases]
+        row = [trial(a, ph) for ph in phs]
         out.trials.extend(row)
         if progress is not None:
             progress(row)

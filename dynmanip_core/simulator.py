@@ -119,13 +119,14 @@ Example:
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
 from .contact import flush_angle, roll_bounds
-from .model import GRAVITY, Contact, Obstacle
+from .model import GRAVITY, Contact, Obstacle, Surface
 from .plan import ArmTrajectory, ObjectTrajectory
 
 MODES = ("grasp", "slip", "roll", "roll-slip", "flight", "landed")
@@ -142,6 +143,157 @@ SIM_DEFAULTS = {
     #                              behind it (not a contact); shallower counts as a hit
     "max_events_per_step": 200,  # more mode changes than this in one step raise (chatter)
 }
+
+SIM_OPTION_RANGES = {  # name: (lowest, highest, unit, what it does and why these bounds)
+    "max_substep": (1e-7, 1.0, "s",
+                    "the longest internal substep; a step shorter than it is a single "
+                    "substep (substeps never exceed the step), and below 1e-7 s a 1 ms step "
+                    "would take more than 10^4 substeps"),
+    "event_tol": (1e-12, 1e-6, "s",
+                  "the width to which a mode change is located by bisection; at 0 or below "
+                  "(or under the 1e-12 s time resolution of a step) the bisection never "
+                  "ends, above 1e-6 s mode changes are misplaced; it must also be smaller "
+                  "than max_substep"),
+    "parallel_tol": (0.0, 0.1, "rad",
+                     "a touchdown within this angle of flush is an edge impact; above 0.1 rad "
+                     "a corner-first impact would be taken for a flat one"),
+    "rest_speed": (1e-9, 0.1, "m/s",
+                   "an edge impact leaving less relative speed than this settles flat; below "
+                   "the 1e-9 m/s sticking threshold a rocking object never settles, above "
+                   "0.1 m/s a visible rock is flattened"),
+    "penetration_window": (1e-6, 0.1, "m",
+                           "a vertex deeper than this under a surface line is behind it; "
+                           "below 1e-6 m a vertex found just past a surface after an event "
+                           "passes through it, above 0.1 m (an arm's section) a vertex on the "
+                           "far side of the arm or floor counts as touching"),
+    "max_events_per_step": (1, 1_000_000, "",
+                            "more mode changes than this in one step raise RuntimeError "
+                            "(chattering)"),
+}
+"""The accepted range (inclusive) of each option of :data:`SIM_DEFAULTS`, checked at
+construction: a value outside it, NaN, or not a number raises, naming the option."""
+
+MAX_SUBSTEPS_PER_STEP = 1_000_000
+"""A step (dt) may span at most this many max_substep (beyond, it would take hours and
+gigabytes: a misplaced unit)."""
+
+MAX_SIM_STEPS = 10_000_000
+""":func:`simulate` records every step: it refuses more steps than this ((t_end - t0) / dt),
+which would hold 11 arrays of that many samples (0.9 GB) and take hours."""
+
+_POINT_S_TOL = 1e-9  # m: a point contact this far past a surface's end is still on it (config)
+
+
+# ---------------------------------------------------------------------------------------------
+# argument checks (construction and the start of simulate; step keeps to scalar tests)
+
+def _is_real(value) -> bool:
+    """A real number: int, float, a numpy real scalar or 0-d array; not a bool or a string."""
+    if isinstance(value, float):
+        return True
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    if isinstance(value, numbers.Real):
+        return True
+    return isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf"
+
+
+def _real(name, value, what="") -> float:
+    """``value`` as a float, or TypeError naming ``name`` if it is not a real number."""
+    if not _is_real(value):
+        raise TypeError(f"{name} must be a real number{' (' + what + ')' if what else ''}, "
+                        f"got {value!r} of type {type(value).__name__}")
+    return float(value)
+
+
+def _finite(name, value, what="") -> float:
+    """``value`` as a finite float; TypeError (not a number) or ValueError (inf, NaN)."""
+    v = _real(name, value, what)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite{' (' + what + ')' if what else ''}, "
+                         f"got {value!r}")
+    return v
+
+
+def _index(name, value, count, what) -> int:
+    """An integer index 0 <= value < count (an int or numpy integer; not a bool or float)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer {what} index (0..{count - 1}), got "
+                        f"{value!r} of type {type(value).__name__}")
+    return int(value)
+
+
+def _check_options(max_substep, options) -> dict:
+    """The simulator's options (:data:`SIM_DEFAULTS` updated by ``options``), each checked
+    against :data:`SIM_OPTION_RANGES`."""
+    unknown = sorted(set(options) - set(SIM_DEFAULTS))
+    if unknown:
+        raise ValueError(f"unknown simulator option(s) {', '.join(unknown)}; known: "
+                         f"{', '.join(sorted(SIM_DEFAULTS))}")
+    given = {**SIM_DEFAULTS, **options, "max_substep": max_substep}
+    out = {}
+    for name, value in given.items():
+        lo, hi, unit, why = SIM_OPTION_RANGES[name]
+        if name == "max_events_per_step":
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+                raise TypeError(f"max_events_per_step must be an integer from {lo} to {hi}, "
+                                f"got {value!r} of type {type(value).__name__} ({why})")
+            v = int(value)
+            if not lo <= v <= hi:
+                raise ValueError(f"max_events_per_step must be an integer from {lo} to {hi}, "
+                                 f"got {value!r} ({why})")
+        else:
+            kind = "a positive finite number" if lo > 0 else "a finite number"
+            if not _is_real(value):
+                raise TypeError(f"{name} must be {kind} from {lo:g} to {hi:g} {unit}, got "
+                                f"{value!r} of type {type(value).__name__} ({why})")
+            v = float(value)
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{name} must be {kind} from {lo:g} to {hi:g} {unit}, got "
+                                 f"{value!r} ({why})")
+        out[name] = v
+    if not out["event_tol"] < out["max_substep"]:
+        raise ValueError(f"event_tol ({out['event_tol']!r} s) must be smaller than max_substep "
+                         f"({out['max_substep']!r} s): a mode change is located by bisecting "
+                         f"a substep to event_tol")
+    return out
+
+
+def _check_world_surfaces(world_surfaces) -> tuple:
+    """``world_surfaces`` as a tuple of model.Surface / model.Obstacle, each checked."""
+    if isinstance(world_surfaces, (Surface, Obstacle)):
+        raise TypeError(f"world_surfaces must be a sequence of model.Surface or "
+                        f"model.Obstacle, got a single {type(world_surfaces).__name__} "
+                        f"{world_surfaces.name!r}: wrap it in a tuple, "
+                        f"world_surfaces=(surface,)")
+    if world_surfaces is None or isinstance(world_surfaces, (str, bytes, dict)):
+        raise TypeError(f"world_surfaces must be a sequence of model.Surface or "
+                        f"model.Obstacle (() for none), got {world_surfaces!r}")
+    try:
+        items = tuple(world_surfaces)
+    except TypeError:
+        raise TypeError(f"world_surfaces must be a sequence of model.Surface or "
+                        f"model.Obstacle (() for none), got {world_surfaces!r} of type "
+                        f"{type(world_surfaces).__name__}") from None
+    for i, s in enumerate(items):
+        if not isinstance(s, (Surface, Obstacle)):
+            raise TypeError(f"world_surfaces[{i}] must be a model.Surface or model.Obstacle, "
+                            f"got {s!r} of type {type(s).__name__}")
+        if isinstance(s, Obstacle):
+            t = s.thickness
+            if not _is_real(t) or not (math.isfinite(float(t)) and float(t) > 0):
+                raise ValueError(f"world_surfaces[{i}] ({s.name!r}): obstacle thickness must "
+                                 f"be a positive finite number of metres, got {t!r}")
+            try:
+                s = s.as_surface()
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"world_surfaces[{i}] ({s.name!r}): start and end must be "
+                                 f"points (x, y) in m: {exc}") from None
+        ends = np.concatenate([s.start, s.end])
+        if not np.all(np.isfinite(ends)) or not s.length > 0:
+            raise ValueError(f"world_surfaces[{i}] ({s.name!r}): start {s.start.tolist()} and "
+                             f"end {s.end.tolist()} must be finite, distinct points (m)")
+    return items
 
 _EPS_V = 1e-9  # m/s, rad/s: relative velocities below this count as zero (sticking)
 _EPS_H = 1e-12  # m: vertex heights
@@ -262,9 +414,16 @@ class ObjectSimulator:
             (a segment in world coordinates, outward normal on its left) or a
             :class:`~dynmanip_core.model.Obstacle` (the same, with a thickness: a vertex
             found deeper than that below it is behind it, not on it).
-        max_substep: longest internal substep, s.
-        ds0, dpsi0: initial relative rates (m/s, rad/s) for a contact start (slip / rolling).
-        **options: any other key of :data:`SIM_DEFAULTS`.
+        max_substep: longest internal substep, s, from 1e-7 to 1 (a step shorter than it is
+            one substep).
+        ds0, dpsi0: initial relative rates (m/s, rad/s) for a contact start (slip / rolling;
+            dpsi0 must be 0 for a line contact, both 0 for a :class:`FreeState`).
+        **options: any other key of :data:`SIM_DEFAULTS`, within its
+            :data:`SIM_OPTION_RANGES`.
+
+    Every argument is checked here (numbers must be real numbers, not strings or bools, and
+    finite; a point contact's vertex must be on its surface), so that :meth:`step` needs only
+    scalar tests.
 
     Attributes:
         mode, surface, t: current contact mode, surface name (arm surface, or world surface
@@ -276,20 +435,25 @@ class ObjectSimulator:
 
     def __init__(self, arm, obj, mu_true, contact, theta0, dtheta0, t0=0.0,
                  world_surfaces=(), max_substep=1e-4, *, ds0=0.0, dpsi0=0.0, **options):
-        unknown = sorted(set(options) - set(SIM_DEFAULTS))
-        if unknown:
-            raise ValueError(f"unknown simulator option(s) {', '.join(unknown)}; known: "
-                             f"{', '.join(sorted(SIM_DEFAULTS))}")
-        self.opts = {**SIM_DEFAULTS, **options, "max_substep": float(max_substep)}
-        if not self.opts["max_substep"] > 0:
-            raise ValueError(f"max_substep must be a positive number of seconds, "
-                             f"got {max_substep!r}")
-        mu_true = float(mu_true)
-        if not (math.isfinite(mu_true) and mu_true > 0):
-            raise ValueError(f"mu_true must be a positive finite number, got {mu_true!r}")
-        for name, val in (("theta0", theta0), ("dtheta0", dtheta0), ("t0", t0)):
-            if not math.isfinite(float(val)):
-                raise ValueError(f"{name} must be finite, got {val!r}")
+        self.opts = _check_options(max_substep, options)
+        mu = _real("mu_true", mu_true, "the true friction coefficient")
+        if not (math.isfinite(mu) and mu > 0):
+            raise ValueError(f"mu_true must be a positive finite number (the true friction "
+                             f"coefficient), got {mu_true!r}")
+        mu_true = mu
+        for name, val, what in (("theta0", theta0, "rad"), ("dtheta0", dtheta0, "rad/s"),
+                                ("t0", t0, "s")):
+            _finite(name, val, what)
+        ds0 = _finite("ds0", ds0, "initial sliding rate, m/s")
+        dpsi0 = _finite("dpsi0", dpsi0, "initial relative turning rate, rad/s")
+        world_surfaces = _check_world_surfaces(world_surfaces)
+        if isinstance(contact, FreeState):
+            for key in ("x", "y", "phi", "dx", "dy", "dphi"):
+                _finite(f"contact.{key}", getattr(contact, key), "FreeState")
+            if ds0 != 0.0 or dpsi0 != 0.0:
+                raise ValueError(f"ds0 ({ds0!r}) and dpsi0 ({dpsi0!r}) apply to a contact "
+                                 f"start; a FreeState gives the velocity itself (dx, dy, "
+                                 f"dphi): leave them 0")
         self.arm, self.obj, self.mu = arm, obj, mu_true
         self.m, self.I = float(obj.mass), float(obj.inertia)  # noqa: E741 (the paper's I)
         self.V = [(float(x), float(y)) for x, y in obj.vertices]
@@ -315,7 +479,7 @@ class ObjectSimulator:
                             float(contact.dy), float(contact.phi), float(contact.dphi))
             self.mode, self.surface = "flight", None
         elif isinstance(contact, Contact):
-            self._init_contact(contact, float(ds0), float(dpsi0))
+            self._init_contact(contact, ds0, dpsi0)
         else:
             raise ValueError(f"contact must be a model.Contact or a simulator.FreeState, "
                              f"got {type(contact).__name__}")
@@ -334,12 +498,20 @@ class ObjectSimulator:
             raise ValueError(f"contact.surface: arm {self.arm.name!r} has no surface "
                              f"{contact.surface!r}; known: "
                              f"{', '.join(s.name for s in self.arm_surfaces)}") from None
+        s = _finite("contact.s", contact.s, "arc length along the surface, m")
         if contact.kind == "line":
-            e = int(contact.edge)
+            e = _index("contact.edge", contact.edge, self.N, "edge")
             if not 0 <= e < self.N:
                 raise ValueError(f"contact.edge {e} out of range for object "
                                  f"{self.obj.name!r} with {self.N} edges")
-            s = float(contact.s)
+            if contact.vertex is not None or contact.psi is not None:
+                raise ValueError(f"contact: a line contact (edge {e}) lies flush; it takes no "
+                                 f"vertex ({contact.vertex!r}) or psi ({contact.psi!r}) (give "
+                                 f"vertex and psi, without edge, for a point contact)")
+            if dpsi0 != 0.0:
+                raise ValueError(f"dpsi0 ({dpsi0!r} rad/s) must be 0 for a line contact (edge "
+                                 f"{e} lies flush and cannot turn on the surface); start from "
+                                 f"a point contact (vertex, psi) to roll")
             if s + self._edge_len[e] <= 0 or s >= surf.length:
                 raise ValueError(f"contact.s {s} puts edge {e} off surface {surf.name!r} "
                                  f"(length {surf.length:.3f} m)")
@@ -347,17 +519,25 @@ class ObjectSimulator:
                                dir=math.copysign(1.0, ds0) if ds0 else 0.0)
             self.mode = "slip" if abs(ds0) > _EPS_V else "grasp"
         else:
-            v = int(contact.vertex)
+            v = _index("contact.vertex", contact.vertex, self.N, "vertex")
             if not 0 <= v < self.N:
                 raise ValueError(f"contact.vertex {v} out of range for object "
                                  f"{self.obj.name!r} with {self.N} vertices")
+            if contact.psi is None:
+                raise TypeError(f"contact.psi must be a real number (rad): a point contact "
+                                f"(vertex {v}) needs the object's angle psi to the surface, "
+                                f"got None")
+            psi_given = _finite("contact.psi", contact.psi, "angle to the surface, rad")
+            if s < 0.0 or s > surf.length + _POINT_S_TOL:
+                raise ValueError(f"contact.s {s} puts vertex {v} off surface {surf.name!r} "
+                                 f"(s from 0 to {surf.length:.6g} m)")
             lo, hi = self._bounds[v]
-            psi = self._wrap_psi(float(contact.psi), v)
+            psi = self._wrap_psi(psi_given, v)
             if psi is None:
                 raise ValueError(f"contact.psi {contact.psi} is outside the roll bounds "
                                  f"[{lo:.4f}, {hi:.4f}] rad of vertex {v}: another vertex "
                                  f"would be inside surface {surf.name!r}")
-            self._c = _Contact(surf, v, float(contact.s), psi, ds=ds0, dpsi=dpsi0,
+            self._c = _Contact(surf, v, s, psi, ds=ds0, dpsi=dpsi0,
                                dir=math.copysign(1.0, ds0) if ds0 else 0.0)
             self.mode = "roll-slip" if abs(ds0) > _EPS_V else "roll"
         self.surface = surf.name
@@ -1111,13 +1291,25 @@ class ObjectSimulator:
     def step(self, dt, theta, dtheta, ddtheta, jerk=0.0) -> list:
         """Advance the object by dt (s) while the arm moves from (theta, dtheta) with the
         acceleration ddtheta + jerk tau (constant by default) a time tau into the step.
-        Returns the events of this step (also appended to :attr:`events`)."""
+        Returns the events of this step (also appended to :attr:`events`).  dt may span at
+        most :data:`MAX_SUBSTEPS_PER_STEP` substeps of ``max_substep``."""
+        if not (type(dt) is float and type(theta) is float and type(dtheta) is float
+                and type(ddtheta) is float and type(jerk) is float):
+            for name, v in (("dt", dt), ("theta", theta), ("dtheta", dtheta),
+                            ("ddtheta", ddtheta), ("jerk", jerk)):
+                if not _is_real(v):
+                    raise TypeError(f"step: {name} must be a real number, got {v!r} of type "
+                                    f"{type(v).__name__}")
         dt = float(dt)
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         arm0 = (float(theta), float(dtheta), float(ddtheta), float(jerk))
         if not all(math.isfinite(v) for v in arm0):
             raise ValueError(f"arm state must be finite, got {arm0!r}")
+        if dt > self.opts["max_substep"] * MAX_SUBSTEPS_PER_STEP:
+            raise ValueError(f"step: dt {dt!r} s is more than {MAX_SUBSTEPS_PER_STEP:.0e} "
+                             f"substeps of max_substep {self.opts['max_substep']!r} s: use "
+                             f"shorter steps (or a longer max_substep)")
         self._step_events = []
         self._arm = arm0[:3]
         self._t_step0 = self.t
@@ -1133,7 +1325,9 @@ class ObjectSimulator:
             if mode in ("grasp", "flight"):
                 # closed-form modes: test every substep end of the rest of the step at once
                 # and hand the first violated substep to the locating code below
-                n = int(math.ceil((dt - tau) / hmax - 1e-9))
+                # at least one substep: a remainder dt - tau under hmax * 1e-9 (but above
+                # the loop's 1e-12 s) would give none and never advance
+                n = max(1, int(math.ceil((dt - tau) / hmax - 1e-9)))
                 taus = np.minimum(tau + hmax * np.arange(1, n + 1), dt)
                 G, tq = self._guards_vec(mode, c, arm0, tau, taus)
                 bad_cols = np.nonzero((G < 0).any(axis=0))[0] if G.size else []
@@ -1310,11 +1504,34 @@ class SimResult:
         return merged
 
 
+def _arm_values(name, got, t, exact=False, what="(theta, dtheta, ddtheta)"):
+    """The first three entries (``exact``: the only three) of what ``name`` (a motion or an
+    arm offset) returned at time t, as floats: real and finite, or an error saying what it
+    must return."""
+    try:
+        vals = (got[0], got[1], got[2])
+        if exact and len(got) != 3:
+            raise IndexError
+    except (TypeError, IndexError, KeyError):
+        raise TypeError(f"{name}(t) must return a sequence {what} of "
+                        f"{'exactly ' if exact else ''}three numbers (rad, rad/s, rad/s^2); at "
+                        f"t={t!r} it returned {got!r}") from None
+    for v in vals:
+        if not _is_real(v):
+            raise TypeError(f"{name}(t) must return {what} as real numbers; "
+                            f"at t={t!r} it returned {got!r}, with {v!r} of type "
+                            f"{type(v).__name__}")
+        if not math.isfinite(v):
+            raise ValueError(f"{name}(t) must return a finite {what}; at "
+                             f"t={t!r} it returned {got!r}")
+    return float(vals[0]), float(vals[1]), float(vals[2])
+
+
 def _motion_function(motion):
     if isinstance(motion, ArmTrajectory):
         return lambda t: tuple(float(v) for v in motion.sample(t)[:3])
     if callable(motion):
-        return lambda t: tuple(float(v) for v in motion(t)[:3])
+        return lambda t: _arm_values("motion", motion(t), t)
     raise ValueError(f"motion must be a callable t -> (theta, dtheta, ddtheta) or a "
                      f"plan.ArmTrajectory, got {type(motion).__name__}")
 
@@ -1352,14 +1569,26 @@ def simulate(arm, obj, mu_true, contact, motion, t_end, dt=1e-3, theta0=None, dt
     samples, so with its sample times as breaks the arm keeps to its velocity exactly.
     """
     f = _motion_function(motion)
-    dt = float(dt)
+    dt_given, dt = dt, _real("dt", dt, "the step, s")
     if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        raise ValueError(f"dt must be a positive number of seconds, got {dt_given!r}")
+    _finite("t0", t0, "start time, s")
+    _finite("t_end", t_end, "end time, s")
     if not t_end > t0:
         raise ValueError(f"t_end ({t_end}) must be after t0 ({t0})")
+    steps = (t_end - t0) / dt
+    if not steps <= MAX_SIM_STEPS:
+        raise ValueError(f"(t_end - t0) / dt = ({t_end!r} - {t0!r}) / {dt!r} = {steps:.3g} "
+                         f"steps, more than the {MAX_SIM_STEPS:.0e} simulate records (one "
+                         f"sample per step): use a longer dt or a shorter time span")
+    if breaks is not None:
+        brk_in = np.asarray(breaks)
+        if brk_in.dtype.kind not in "iuf":
+            raise TypeError(f"breaks must be a sequence of times (s), real numbers, got "
+                            f"{breaks!r}")
     th, dth, ddth = f(t0)
-    th0 = th if theta0 is None else float(theta0)
-    dth0 = dth if dtheta0 is None else float(dtheta0)
+    th0 = th if theta0 is None else _real("theta0", theta0, "rad")
+    dth0 = dth if dtheta0 is None else _real("dtheta0", dtheta0, "rad/s")
     sim = ObjectSimulator(arm, obj, mu_true, contact, th0, dth0, t0=t0,
                           world_surfaces=world_surfaces, **kw)
     n = max(1, int(math.ceil((t_end - t0) / dt - 1e-9)))
@@ -1537,14 +1766,36 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
     rad/s^2, is added to the planned arm motion while it runs (a tracking error; see
     :mod:`dynmanip_core.robustness`); it should vanish at the plan's ends.  The replay steps
     the simulator every ``dt`` and, inside a step, at the trajectory's sample times
-    (:func:`simulate`'s ``breaks``).
+    (:func:`simulate`'s ``breaks``).  ``settle`` must be a positive finite number of
+    seconds (as the CLI's ``--settle``); a failed plan (``success`` False) is refused: there
+    is no planned motion to replay.
     """
+    if not plan.success:
+        raise ValueError(f"plan {plan.task!r} failed (success=False: {plan.message}): a "
+                         f"failed plan has no planned motion to replay")
     if plan.arm is None:
         raise ValueError(f"plan {plan.task!r} has no arm trajectory (planning failed: "
                          f"{plan.message})")
     pose = plan.goal.get("pose") if isinstance(plan.goal, dict) else None
-    if pose is None or len(pose) != 3:
-        raise ValueError(f"plan {plan.task!r}: goal has no 'pose' [x, y, phi] to compare with")
+    if pose is None or isinstance(pose, (str, bytes)) or not hasattr(pose, "__len__") \
+            or len(pose) != 3:
+        raise ValueError(f"plan {plan.task!r}: goal has no 'pose' [x, y, phi] to compare with"
+                         + ("" if pose is None else f" (got {pose!r})"))
+    for name, v in zip(("x", "y", "phi"), pose):
+        if not _is_real(v):
+            raise TypeError(f"plan {plan.task!r}: goal pose {name} must be a real number, got "
+                            f"{v!r} of type {type(v).__name__} (pose {pose!r})")
+        if not math.isfinite(v):
+            raise ValueError(f"plan {plan.task!r}: goal pose {name} must be finite, got {v!r} "
+                             f"(pose {pose!r})")
+    settle_given, settle = settle, _real("settle", settle, "s the arm is held after the plan ends")
+    if not (math.isfinite(settle) and settle > 0):
+        raise ValueError(f"settle must be a positive finite number of seconds (the time the "
+                         f"arm is held after the plan ends), got {settle_given!r}")
+    if arm_offset is not None and not callable(arm_offset):
+        raise TypeError(f"arm_offset must be None or a callable t -> (dtheta, d dtheta/dt, "
+                        f"d2 dtheta/dt2) in rad, rad/s, rad/s^2, got {arm_offset!r} of type "
+                        f"{type(arm_offset).__name__}")
     if plan.task in library.tasks:
         task = library.tasks[plan.task]
     elif plan.task in library.sequences:
@@ -1563,13 +1814,18 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
     traj = plan.arm
     t0, t_last = float(traj.t[0]), float(traj.t[-1])
     th_last = float(traj.theta[-1])
+    if _is_real(dt) and float(dt) > 0 and not (t_last + settle - t0) / float(dt) <= MAX_SIM_STEPS:
+        raise ValueError(f"settle {settle_given!r} s after the plan's {t_last - t0:.3g} s, at dt "
+                         f"{dt!r} s, is more than the {MAX_SIM_STEPS:.0e} steps a replay may "
+                         f"take: use a shorter settle (or a longer dt)")
 
     def motion(t):
         if t >= t_last:
             return th_last, 0.0, 0.0
         th, dth, ddth, _ = traj.sample(t)
         if arm_offset is not None:
-            d0, d1, d2 = arm_offset(t)
+            d0, d1, d2 = _arm_values("arm_offset", arm_offset(t), t, exact=True,
+                                     what="(dtheta, d dtheta/dt, d2 dtheta/dt2)")
             return float(th) + d0, float(dth) + d1, float(ddth) + d2
         return float(th), float(dth), float(ddth)
 
