@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .motor import inverse_dynamics
-from .plan import STEP_GAP, ArmTrajectory
+from .plan import STEP_GAP, ArmTrajectory, check_number
 
 # ---------------------------------------------------------------------------------------
 # Execution options: one defaults table (STYLE item 7).  The nodes expose each as a ROS
@@ -50,6 +50,11 @@ EXECUTION_DEFAULTS = {
     "limit_tolerance": 0.02,  # relative slack on the speed and torque limits
     "rest_speed": 1e-3,  # rad/s: a setpoint slower than this is "at rest"
 }
+# Most samples one call builds: beyond this a request is refused (it would run for minutes
+# or exhaust memory; valid ones are far below: a 20 s plan at 5 kHz is 1e5 setpoints).
+MAX_SETPOINTS = 10 ** 6
+MAX_BRAKE_SAMPLES = 10 ** 7
+SETPOINT_FIELDS = ("t", "theta", "dtheta", "ddtheta", "effort")
 
 
 @dataclass(frozen=True)
@@ -62,6 +67,19 @@ class Setpoint:
     dtheta: float
     ddtheta: float
     effort: float
+
+    def __post_init__(self):
+        """Every field a finite number (ValueError/TypeError naming it otherwise)."""
+        try:  # cheap scalar tests: setpoints are made at the stream's rate
+            ok = (math.isfinite(self.t) and math.isfinite(self.theta)
+                  and math.isfinite(self.dtheta) and math.isfinite(self.ddtheta)
+                  and math.isfinite(self.effort))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            for name in SETPOINT_FIELDS:
+                check_number("Setpoint", name, getattr(self, name))
+            raise TypeError(f"Setpoint: fields not understood: {self!r}")
 
     @property
     def at_rest(self) -> bool:
@@ -82,6 +100,7 @@ class SetpointBuffer:
     """
 
     def __init__(self, hold: Setpoint):
+        _check_setpoint("SetpointBuffer", "hold", hold)
         self._pts: list[Setpoint] = []
         self._times: list[float] = []
         self.hold = hold  # what the drive tracks when no setpoint applies
@@ -94,12 +113,16 @@ class SetpointBuffer:
         return self._pts[-1] if self._pts else None
 
     def clear(self, hold: Setpoint):
+        _check_setpoint("SetpointBuffer.clear", "hold", hold)
         self._pts.clear()
         self._times.clear()
         self.hold = hold
 
     def push(self, sp: Setpoint) -> int:
-        """Add ``sp``; returns how many buffered setpoints it superseded."""
+        """Add ``sp``; returns how many buffered setpoints it superseded.  ``sp`` must be a
+        :class:`Setpoint` (whose fields are finite by construction): TypeError otherwise."""
+        if not isinstance(sp, Setpoint):
+            _check_setpoint("SetpointBuffer.push", "sp", sp)
         superseded = 0
         if self._times and sp.t <= self._times[-1]:
             k = bisect.bisect_left(self._times, sp.t)
@@ -115,6 +138,13 @@ class SetpointBuffer:
         :data:`~dynmanip_core.plan.STEP_GAP` apart, as plans and the executor send a step of
         the acceleration and feed-forward) whose second side lies in (t_a, t_b): the times
         from which the new command holds."""
+        try:
+            ok = math.isfinite(t_a) and math.isfinite(t_b)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            check_number("SetpointBuffer.steps_between", "t_a", t_a, "a finite time (s)")
+            check_number("SetpointBuffer.steps_between", "t_b", t_b, "a finite time (s)")
         times = self._times
         k = bisect.bisect_right(times, t_a)
         out = []
@@ -126,7 +156,14 @@ class SetpointBuffer:
 
     def sample(self, t: float) -> tuple:
         """(theta, dtheta, ddtheta, effort, dry) at time t; ``dry`` is how long (s) t lies
-        past the newest setpoint (0 while t is inside the buffer or before it)."""
+        past the newest setpoint (0 while t is inside the buffer or before it).  ``t`` must
+        be a finite time (s)."""
+        try:
+            ok = math.isfinite(t)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            check_number("SetpointBuffer.sample", "t", t, "a finite time (s)")
         pts, times = self._pts, self._times
         if not pts or t < times[0]:
             h = self.hold
@@ -156,6 +193,12 @@ class SetpointBuffer:
                 a.effort + s * (b.effort - a.effort), 0.0)
 
 
+def _check_setpoint(where, name, sp):
+    if not isinstance(sp, Setpoint):
+        raise TypeError(f"{where}: {name} must be a dynmanip_core.execution.Setpoint, got "
+                        f"{sp!r:.60} ({type(sp).__name__})")
+
+
 def servo_torque(setpoint, theta, dtheta, kp, kd, feedforward=True) -> float:
     """PD on the setpoint plus its feed-forward, N m (before saturation and lag).
 
@@ -173,12 +216,38 @@ def brake_profile(arm, theta0: float, dtheta0: float, tau_obj: float = 0.0,
 
     Returns an :class:`ArmTrajectory` from t = 0 (phase ``brake``, then ``hold``) whose last
     sample is at rest, with feed-forward = inverse dynamics of the braking motion.
+
+    ``dt`` (s) is the largest sample spacing: the brake's duration T is split into
+    ceil(T / dt) equal steps, so a brake shorter than ``dt`` has just its two ends, the
+    start and the rest at T.  From rest (dtheta0 = 0, T = 0) the profile is a hold of
+    ``dt`` at theta0.
+
+    An object load beyond the brake's share, |tau_obj| > fraction * peak torque, leaves no
+    torque to brake with inside the limit.  The brake is not refused (it is the safe stop,
+    and the executor and the drive pass the load they measure, which a heavy or an impacting
+    object can push that far): it decelerates at the floor 0.1 * fraction * peak / J_total
+    instead, and its feed-forward, J a_b + b |dtheta| + tau_c + |tau_obj|, then exceeds
+    fraction * peak and may exceed the peak torque itself (:func:`check_limits` names it):
+    the drive saturates, so the arm stops later than the profile says, or not at all while
+    the load lasts.
+
+    TypeError/ValueError naming the argument: theta0, dtheta0, tau_obj not finite numbers,
+    ``fraction`` not in (0, 1], ``dt`` not a finite number > 0, or a brake of more than
+    :data:`MAX_BRAKE_SAMPLES` samples (T / dt; a speed or a ``dt`` no arm has).
     """
-    if not 0.0 < fraction <= 1.0:
-        raise ValueError(f"brake fraction must be in (0, 1], got {fraction}")
+    where = "brake_profile"
+    check_number(where, "theta0", theta0, "a finite number (rad)")
+    check_number(where, "dtheta0", dtheta0, "a finite number (rad/s)")
+    check_number(where, "tau_obj", tau_obj, "a finite number (N m)")
+    check_number(where, "fraction", fraction, "a number in (0, 1]", lambda v: 0.0 < v <= 1.0)
+    check_number(where, "dt", dt, "a finite number > 0 (s)", lambda v: v > 0.0)
     peak = arm.motor.peak_torque
     a_b = max(fraction * peak - abs(tau_obj), 0.1 * fraction * peak) / arm.inertia
     T = abs(dtheta0) / a_b
+    if not T / dt <= MAX_BRAKE_SAMPLES:
+        raise ValueError(f"{where}: braking from dtheta0={dtheta0!r} rad/s at {a_b:.4g} "
+                         f"rad/s^2 takes {T:.4g} s, more than {MAX_BRAKE_SAMPLES} samples of "
+                         f"dt={dt!r} s")
     n = max(int(math.ceil(T / dt)), 1)
     t = np.linspace(0.0, T, n + 1) if T > 0 else np.array([0.0, dt])
     sgn = math.copysign(1.0, dtheta0) if dtheta0 != 0 else 0.0
@@ -195,7 +264,10 @@ def brake_profile(arm, theta0: float, dtheta0: float, tau_obj: float = 0.0,
 
 
 def hold_trajectory(theta: float, effort: float = 0.0, dt: float = 0.002) -> ArmTrajectory:
-    """Two samples at rest at ``theta``: holding still."""
+    """Two samples at rest at ``theta``: holding still (finite numbers, dt > 0)."""
+    check_number("hold_trajectory", "theta", theta, "a finite number (rad)")
+    check_number("hold_trajectory", "effort", effort, "a finite number (N m)")
+    check_number("hold_trajectory", "dt", dt, "a finite number > 0 (s)", lambda v: v > 0.0)
     return ArmTrajectory(t=[0.0, dt], theta=[theta, theta], dtheta=[0.0, 0.0],
                          ddtheta=[0.0, 0.0], effort=[effort, effort], phase=["hold", "hold"])
 
@@ -256,6 +328,7 @@ class CommandSchedule:
     """
 
     def __init__(self, t0: float, traj: ArmTrajectory, label: str = "plan"):
+        _check_segment("CommandSchedule", "t0", t0, traj, label)
         self.segments = [(float(t0), traj, label)]
 
     @property
@@ -268,6 +341,7 @@ class CommandSchedule:
         return t0 + traj.duration
 
     def segment_at(self, t: float):
+        check_number("CommandSchedule", "t", t, "a finite time (s)")
         for t0, traj, label in reversed(self.segments):
             if t >= t0:
                 return t0, traj, label
@@ -283,6 +357,7 @@ class CommandSchedule:
         return float(th), float(dth), float(ddth), float(eff)
 
     def take_over(self, t_h: float, segment: ArmTrajectory, label: str):
+        _check_segment("CommandSchedule.take_over", "t_h", t_h, segment, label)
         self.segments = [s for s in self.segments if s[0] < t_h]
         self.segments.append((float(t_h), segment, label))
 
@@ -296,7 +371,21 @@ class CommandSchedule:
         that releases a thrown object): a step is commanded at its own time, from a pair of
         setpoints on its two sides, so the drive's interpolation keeps it a step.  (Sampled
         ahead, the torque would start to fall a lag before the plan lets go of the object.)
+
+        t_from, t_to must be finite times (s), ``period`` a finite number > 0 (s), ``lag`` a
+        finite number >= 0 (s); a window of more than :data:`MAX_SETPOINTS` periods is
+        refused too (TypeError/ValueError naming the argument).
         """
+        where = "CommandSchedule.setpoints"
+        check_number(where, "t_from", t_from, "a finite time (s)")
+        check_number(where, "t_to", t_to, "a finite time (s)")
+        check_number(where, "period", period, "a finite number > 0 (s)", lambda v: v > 0.0)
+        check_number(where, "lag", lag, "a finite number >= 0 (s)", lambda v: v >= 0.0)
+        span = min(t_to, self.end) - max(t_from, self.start)
+        if span / period > MAX_SETPOINTS:
+            raise ValueError(f"{where}: period={period!r} s gives {span / period:.3g} "
+                             f"setpoints over the {span:.6g} s asked for; at most "
+                             f"{MAX_SETPOINTS}")
         out = []
         n = len(self.segments)
         for i, (t0, traj, _) in enumerate(self.segments):
@@ -333,6 +422,16 @@ class CommandSchedule:
                     break
             eff = traj.sample(min(ahead - t0, traj.t[-1]))[3]
         return Setpoint(float(t), float(th), float(dth), float(ddth), float(eff))
+
+
+def _check_segment(where, time_name, t, traj, label):
+    check_number(where, time_name, t, "a finite time (s)")
+    if not isinstance(traj, ArmTrajectory):
+        raise TypeError(f"{where}: the segment must be a dynmanip_core.plan.ArmTrajectory, "
+                        f"got {type(traj).__name__}")
+    if not isinstance(label, str):
+        raise TypeError(f"{where}: label must be a string, got {label!r:.60} "
+                        f"({type(label).__name__})")
 
 
 def object_load(arm, dtheta: float, ddtheta: float, effort: float) -> float:

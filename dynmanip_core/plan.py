@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +21,87 @@ SCHEMA = "dynmanip.plan/1"
 ARM_FIELDS = ("t", "theta", "dtheta", "ddtheta", "effort")
 OBJECT_FIELDS = ("t", "x", "y", "phi", "dx", "dy", "dphi")
 STEP_GAP = 1e-5  # s: two samples closer than this are the two sides of a step
+
+
+# ------------------------------------------------------------------------ argument checks
+def _shown(x, limit=60) -> str:
+    r = repr(x)
+    return r if len(r) <= limit else r[:limit - 3] + "..."
+
+
+def _is_real(x) -> bool:
+    """A real number: int, float or a numpy one, not a bool."""
+    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
+
+
+def check_number(where: str, name: str, value, expected: str = "a finite number",
+                 ok=None) -> float:
+    """Refuse a scalar argument that is not a finite real number (TypeError for what is not
+    a number at all: None, a string, a bool, an array; ValueError for NaN, +-inf, or a number
+    ``ok(v)`` rejects), naming ``where``, the argument, its value and ``expected``.  Returns
+    it as a float, for further checks; callers compute with the value they were given."""
+    if not _is_real(value) and not (isinstance(value, np.ndarray) and value.ndim == 0
+                                    and value.dtype.kind in "iuf"):
+        raise TypeError(f"{where}: {name} must be {expected}, got {_shown(value)} "
+                        f"({type(value).__name__})")
+    v = float(value)
+    if not math.isfinite(v) or (ok is not None and not ok(v)):
+        raise ValueError(f"{where}: {name} must be {expected}, got {_shown(value)}")
+    return v
+
+
+def _float_array(record: str, name: str, value) -> np.ndarray:
+    """``value`` as the 1-D float array the record keeps (``np.asarray(value, float)``), or
+    TypeError/ValueError naming the field: not a 1-D sequence of numbers, or not finite."""
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError) as exc:  # ragged nesting
+        raise TypeError(f"{record} {name}: expected a 1-D sequence of numbers ({exc})") \
+            from None
+    if a.ndim != 1:
+        got = (f"{_shown(value)}" if a.ndim == 0 else f"an array of shape {a.shape}")
+        raise TypeError(f"{record} {name}: expected a 1-D sequence of numbers, got {got}")
+    if a.dtype.kind == "O":
+        # ints beyond int64 are numbers; None (null in a file) reads as NaN, refused below
+        bad = [v for v in a.tolist() if v is not None and not _is_real(v)]
+        if bad:
+            raise TypeError(f"{record} {name}: expected a 1-D sequence of numbers, found "
+                            f"{_shown(bad[0])} ({type(bad[0]).__name__})")
+    elif a.dtype.kind not in "iuf":
+        raise TypeError(f"{record} {name}: expected a 1-D sequence of numbers, got "
+                        f"{a.dtype} values {_shown(value)}")
+    out = np.asarray(value, dtype=float)
+    finite = np.isfinite(out)
+    if not finite.all():
+        k = int(np.argmin(finite))
+        raise ValueError(f"{record} {name}[{k}] is {out[k]} (null or not finite); expected "
+                         f"finite numbers")
+    return out
+
+
+def _check_labels(record: str, name: str, labels, n: int, what: str):
+    if not isinstance(labels, (list, tuple)):
+        raise TypeError(f"{record} {name}: expected a list of {what} (strings), one per "
+                        f"sample, got {_shown(labels)} ({type(labels).__name__})")
+    if len(labels) != n:
+        raise ValueError(f"{record} fields must all have the same length: {name} has "
+                         f"{len(labels)} entries, t has {n}")
+    for k, v in enumerate(labels):
+        if not isinstance(v, str):
+            raise TypeError(f"{record} {name}[{k}] is {_shown(v)} ({type(v).__name__}); "
+                            f"expected a string")
+
+
+def _check_times(record: str, t: np.ndarray, at_least: int):
+    need = f"{record} times must be strictly increasing (>= {at_least} " \
+           f"sample{'s' if at_least > 1 else ''})"
+    if len(t) < at_least:
+        raise ValueError(f"{need}: got {len(t)} sample{'' if len(t) == 1 else 's'}")
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0))
+        raise ValueError(f"{need}: t[{k + 1}] = {float(t[k + 1])!r} follows "
+                         f"t[{k}] = {float(t[k])!r}")
 
 
 @dataclass
@@ -34,13 +116,18 @@ class ArmTrajectory:
     phase: list  # phase name per sample
 
     def __post_init__(self):
+        """Every field a 1-D sequence of finite numbers, all of one length, ``phase`` a list
+        of strings as long; t strictly increasing, at least 2 samples.  TypeError or
+        ValueError naming the field otherwise."""
         for name in ARM_FIELDS:
-            setattr(self, name, np.asarray(getattr(self, name), dtype=float))
+            setattr(self, name, _float_array("arm trajectory", name, getattr(self, name)))
         n = len(self.t)
-        if any(len(getattr(self, k)) != n for k in ARM_FIELDS) or len(self.phase) != n:
-            raise ValueError("arm trajectory fields must all have the same length")
-        if n < 2 or np.any(np.diff(self.t) <= 0):
-            raise ValueError("arm trajectory times must be strictly increasing (>= 2 samples)")
+        for k in ARM_FIELDS[1:]:
+            if len(getattr(self, k)) != n:
+                raise ValueError(f"arm trajectory fields must all have the same length: {k} "
+                                 f"has {len(getattr(self, k))} samples, t has {n}")
+        _check_labels("arm trajectory", "phase", self.phase, n, "phase names")
+        _check_times("arm trajectory", self.t, 2)
 
     @property
     def duration(self) -> float:
@@ -121,8 +208,18 @@ class ObjectTrajectory:
     mode: list
 
     def __post_init__(self):
+        """Every field a 1-D sequence of finite numbers, all of one length, ``mode`` a list of
+        strings as long; t strictly increasing, at least 1 sample.  TypeError or ValueError
+        naming the field otherwise."""
         for name in OBJECT_FIELDS:
-            setattr(self, name, np.asarray(getattr(self, name), dtype=float))
+            setattr(self, name, _float_array("object trajectory", name, getattr(self, name)))
+        n = len(self.t)
+        for k in OBJECT_FIELDS[1:]:
+            if len(getattr(self, k)) != n:
+                raise ValueError(f"object trajectory fields must all have the same length: "
+                                 f"{k} has {len(getattr(self, k))} samples, t has {n}")
+        _check_labels("object trajectory", "mode", self.mode, n, "contact modes")
+        _check_times("object trajectory", self.t, 1)
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k).tolist() for k in OBJECT_FIELDS}
@@ -157,6 +254,60 @@ class Plan:
     goal: dict = field(default_factory=dict)  # goal pose etc. for judging execution
     parts: list = field(default_factory=list)  # for sequences: the primitive plans' names
 
+    def __post_init__(self):
+        """The fields' types (TypeError or ValueError naming the field): ``task`` and
+        ``message`` strings, ``success`` a bool, ``mu`` a number (NaN when there is no
+        solution; not +-inf), ``knots`` a list of finite numbers, ``durations`` a dict of
+        finite numbers, ``phases`` and ``parts`` lists (``parts`` of strings), ``solver``,
+        ``check``, ``spec`` and ``goal`` dicts, ``arm`` and ``object`` trajectories or None.
+        What they hold is checked by :meth:`save` (the plan file's rules)."""
+        self._check_fields()
+
+    def _check_fields(self):
+        for key in ("task", "message"):
+            v = getattr(self, key)
+            if not isinstance(v, str):
+                raise TypeError(f"plan {key}: expected a string, got {_shown(v)} "
+                                f"({type(v).__name__})")
+        if not isinstance(self.success, (bool, np.bool_)):
+            raise TypeError(f"plan success: expected True or False, got {_shown(self.success)} "
+                            f"({type(self.success).__name__})")
+        if not _is_real(self.mu):
+            raise TypeError(f"plan mu: expected a number (NaN without a solution), got "
+                            f"{_shown(self.mu)} ({type(self.mu).__name__})")
+        if math.isinf(self.mu):
+            raise ValueError(f"plan mu: expected a finite number (NaN without a solution), "
+                             f"got {self.mu!r}")
+        knots = self.knots.tolist() if isinstance(self.knots, np.ndarray) \
+            and self.knots.ndim == 1 else self.knots
+        if not isinstance(knots, (list, tuple)):
+            raise TypeError(f"plan knots: expected a list of numbers, got {_shown(self.knots)} "
+                            f"({type(self.knots).__name__})")
+        for k, v in enumerate(knots):
+            check_number("plan", f"knots[{k}]", v)
+        if not isinstance(self.durations, dict):
+            raise TypeError(f"plan durations: expected a dict of phase key -> s, got "
+                            f"{_shown(self.durations)} ({type(self.durations).__name__})")
+        for k, v in self.durations.items():
+            check_number("plan", f"durations[{k!r}]", v)
+        for key, typ, what in (("phases", (list, tuple), "a list"),
+                               ("parts", (list, tuple), "a list"),
+                               ("solver", dict, "a dict"), ("check", dict, "a dict"),
+                               ("spec", dict, "a dict"), ("goal", dict, "a dict")):
+            v = getattr(self, key)
+            if not isinstance(v, typ):
+                raise TypeError(f"plan {key}: expected {what}, got {_shown(v)} "
+                                f"({type(v).__name__})")
+        for k, v in enumerate(self.parts):
+            if not isinstance(v, str):
+                raise TypeError(f"plan parts[{k}]: expected a string, got {_shown(v)} "
+                                f"({type(v).__name__})")
+        for key, typ in (("arm", ArmTrajectory), ("object", ObjectTrajectory)):
+            v = getattr(self, key)
+            if v is not None and not isinstance(v, typ):
+                raise TypeError(f"plan {key}: expected an {typ.__name__} or None, got "
+                                f"{_shown(v)} ({type(v).__name__})")
+
     def to_dict(self) -> dict:
         return {
             "schema": SCHEMA,
@@ -177,10 +328,33 @@ class Plan:
         }
 
     def save(self, path) -> Path:
+        """Write the plan file.  A plan :meth:`load` would refuse is refused here, before
+        anything is written: the fields are checked again (they may have changed since the
+        plan was made), every value must be JSON data (TypeError naming where one is not),
+        and the file's text is read back with load's own checks (ValueError naming what
+        load would refuse, e.g. a NaN in the arm trajectory, which would be written null)."""
         path = Path(path)
+        text = self._file_text()
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(plain(self.to_dict()), indent=1))
+        path.write_text(text)
         return path
+
+    def _file_text(self) -> str:
+        self._check_fields()
+        d = plain(self.to_dict())
+        try:
+            text = json.dumps(d, indent=1, allow_nan=False)
+        except (TypeError, ValueError):
+            where, x = _not_json(d)
+            raise TypeError(f"plan {self.task!r} cannot be saved: {where} is {_shown(x)} "
+                            f"({type(x).__name__}), which is not JSON data (null, true or "
+                            f"false, a number, a string, a list or an object)") from None
+        try:
+            Plan._from_file_dict(json.loads(text))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"plan {self.task!r} cannot be saved: Plan.load would refuse "
+                             f"the file: {exc}") from None
+        return text
 
     @classmethod
     def from_dict(cls, d: dict) -> "Plan":
@@ -202,8 +376,9 @@ class Plan:
     @classmethod
     def load(cls, path) -> "Plan":
         """Read a plan file.  A file that is not JSON, not a ``dynmanip.plan/1`` object, or
-        whose keys do not have the types docs/plan-file.md gives them raises ValueError
-        naming what is wrong (OSError if it cannot be read at all)."""
+        whose keys do not have the types docs/plan-file.md gives them, or whose records the
+        constructors refuse (e.g. decreasing times), raises ValueError naming what is wrong
+        (OSError if it cannot be read at all)."""
         path = Path(path)
         try:
             d = json.loads(path.read_text())
@@ -211,12 +386,44 @@ class Plan:
             raise ValueError(f"{path}: not valid JSON ({exc})") from None
         except UnicodeDecodeError as exc:
             raise ValueError(f"{path}: not a text file ({exc})") from None
+        return cls._from_file_dict(d)
+
+    @classmethod
+    def _from_file_dict(cls, d) -> "Plan":
+        """The plan in a plan file's parsed JSON, with the file's checks (load and save)."""
         if not isinstance(d, dict):
             raise ValueError(f"expected a JSON object at the top level, got "
                              f"{_json_type(d)}")
         if d.get("schema") == SCHEMA:  # another schema: from_dict names it
             _check_plan_dict(d)
-        return cls.from_dict(d)
+        try:
+            return cls.from_dict(d)
+        except TypeError as exc:  # a record's constructor: still a file of the wrong shape
+            raise ValueError(str(exc)) from None
+
+
+def _not_json(x, where="plan"):
+    """(where, value) of the first value in ``x`` (plain data from :func:`plain`) that JSON
+    cannot hold; (where, x) if none is found below x itself."""
+    if isinstance(x, dict):
+        for k, v in x.items():
+            if not isinstance(k, str):
+                return f"a key of {where}", k
+            found = _not_json(v, f"{k}" if where == "plan" else f"{where}.{k}")
+            if found is not None:
+                return found
+        return None if where != "plan" else (where, x)
+    if isinstance(x, list):
+        for i, v in enumerate(x):
+            found = _not_json(v, f"{where}[{i}]")
+            if found is not None:
+                return found
+        return None
+    if x is None or isinstance(x, (bool, str, int)):
+        return None
+    if isinstance(x, float) and math.isfinite(x):
+        return None
+    return where, x
 
 
 def _json_type(x) -> str:

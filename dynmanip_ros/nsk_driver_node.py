@@ -252,7 +252,7 @@ class NskDriverNode(Node):
         while self.t + self.dt <= now and n < n_max:
             try:
                 self._step()
-            except (ValueError, ArithmeticError, RuntimeError) as exc:
+            except (ValueError, TypeError, ArithmeticError, RuntimeError) as exc:
                 # never let a step take the node down: fault, say why; a reset recovers
                 self.step_error = f"servo step failed at t={self.t:.3f} s: {exc}"
                 self.get_logger().error(self.step_error, throttle_duration_sec=1.0)
@@ -312,7 +312,7 @@ class NskDriverNode(Node):
         if self.sim_running:
             try:  # the object sees the arm move from its state at the step's start
                 events = self.sim.step(h, theta0, dtheta0, ddtheta)
-            except (RuntimeError, ValueError, ArithmeticError) as exc:
+            except (RuntimeError, ValueError, TypeError, ArithmeticError) as exc:
                 # never let the object model take the servo loop down: freeze the object
                 self.sim_running = False
                 self.sim_error = f"object simulation stopped at t={t0 + h:.3f} s: {exc}"
@@ -335,7 +335,7 @@ class NskDriverNode(Node):
             self.sim = cls(self.arm, obj, mu_true, contact, self.motor.theta,
                            self.motor.dtheta, t0=t0, world_surfaces=self._world_surfaces(),
                            max_substep=self.p["object_substep"])
-        except (RuntimeError, ValueError, ArithmeticError) as exc:
+        except (RuntimeError, ValueError, TypeError, ArithmeticError) as exc:
             self.sim_error = f"object simulation could not start at t={t0:.3f} s: {exc}"
             self.get_logger().error(self.sim_error)
             return

@@ -308,7 +308,7 @@ class PlannerNode(Node):
             try:
                 plan_file = str(result.save(Path(self.p["plan_dir"]).expanduser()
                                             / f"{name}.json"))
-            except OSError as exc:  # planned and published all the same: say so
+            except (OSError, ValueError, TypeError) as exc:  # planned and published: say so
                 saved = {"plan_file_error": f"not saved to plan_dir: {exc}"}
                 self.get_logger().error(f"plan of {name!r} {saved['plan_file_error']}")
         ignored = self._step_overrides(name)
