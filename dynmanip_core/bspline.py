@@ -22,6 +22,9 @@ basis(k) = S^(k)(u) (M / T)^k.  At fixed t the duration enters through u, which 
 """
 from __future__ import annotations
 
+import math
+import numbers
+
 import numpy as np
 
 from .compiled import kernels
@@ -69,16 +72,72 @@ def _row_starts(n, K):
 _ORDERS: dict = {}
 
 
+def _is_int(x) -> bool:
+    """Whether x is an integer (Python's or numpy's), not a bool."""
+    return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
+
+
 def _orders_array(orders) -> np.ndarray:
-    """``orders`` as the kernel's int64 array (memoised: the planner's few tuples)."""
+    """``orders`` as the kernel's int64 array (memoised: the planner's few tuples).
+
+    ``orders`` must be a non-empty sequence of integers 0..3 (a float such as 0.5 or 1.0, or
+    a bool, is refused rather than truncated); the check runs before the memo (a tuple
+    (True,) or (1.0,) would otherwise hit the memo of (1,), as they compare equal)."""
+    if isinstance(orders, (str, bytes)) or not hasattr(orders, "__iter__"):
+        raise TypeError(f"orders must be a sequence of derivative orders (integers 0..3), "
+                        f"e.g. (0, 1, 2); got {orders!r}")
+    key = tuple(orders)
+    if not key:
+        raise ValueError("orders must name at least one derivative order (0..3), got ()")
+    if not all(_is_int(k) for k in key):
+        raise TypeError(f"derivative orders must be integers 0..3, got {key!r}")
     arr = _ORDERS.get(orders) if isinstance(orders, tuple) else None
     if arr is None:
-        key = tuple(int(k) for k in orders)
+        key = tuple(int(k) for k in key)
         if any(not 0 <= k <= 3 for k in key):
             raise ValueError(f"derivative orders must be 0..3, got {key}")
         arr = np.array(key, dtype=np.int64)
         if isinstance(orders, tuple) and len(_ORDERS) < 64:
             _ORDERS[orders] = arr
+    return arr
+
+
+def _checked_duration(T, name: str = "T") -> float:
+    """A duration (s) as a float, or a TypeError / ValueError naming it: a real number (not a
+    bool, a string or None), finite and > 0."""
+    if isinstance(T, (bool, np.bool_)) or not (
+            isinstance(T, numbers.Real) or (isinstance(T, np.ndarray) and T.ndim == 0
+                                            and T.dtype.kind in "fiu")):
+        raise TypeError(f"duration {name} must be a real number > 0 (s), got {T!r}")
+    value = float(T)
+    if not (value > 0 and math.isfinite(value)):
+        raise ValueError(f"duration {name} must be > 0 and finite (s), got {value!r}")
+    return value
+
+
+def _checked_times(t) -> np.ndarray:
+    """Sample times t as the kernel's contiguous float64 1-D array, or an error naming t: a
+    number or a 1-D array of finite numbers (not None, strings or a 2-D array)."""
+    if type(t) is np.ndarray and t.ndim == 1 and t.dtype == np.float64 \
+            and t.flags.c_contiguous:
+        arr = t
+    else:
+        if t is None or isinstance(t, (str, bytes)):
+            raise TypeError(f"t must be a sample time or a 1-D array of sample times (s), "
+                            f"got {t!r}")
+        try:
+            arr = np.asarray(t, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(f"t must be a sample time or a 1-D array of sample times (s), "
+                            f"got {t!r}") from None
+        if arr.ndim > 1:
+            raise ValueError(f"t must be a sample time or a 1-D array of sample times (s), "
+                             f"got an array of shape {arr.shape}")
+        arr = np.ascontiguousarray(np.atleast_1d(arr))
+    if not np.all(np.isfinite(arr)):
+        i = int(np.argmin(np.isfinite(arr)))
+        raise ValueError(f"t must be finite sample times (s), got {float(arr[i])!r} at "
+                         f"index {i}")
     return arr
 
 
@@ -106,7 +165,12 @@ class UniformCubicBSpline:
     """
 
     def __init__(self, n_knots: int):
-        if int(n_knots) != n_knots or n_knots < 4:
+        # an integer (or a float of integer value, as a config's 7.0: the loader and the
+        # overrides name that themselves); not a bool, None, a string, nan or inf
+        if isinstance(n_knots, (bool, np.bool_)) or not isinstance(n_knots, numbers.Real):
+            raise TypeError(f"n_knots must be an integer >= 4 (a cubic B-spline needs four "
+                            f"knot points per segment), got {n_knots!r}")
+        if not math.isfinite(n_knots) or int(n_knots) != n_knots or n_knots < 4:
             raise ValueError(f"n_knots must be an integer >= 4 (a cubic B-spline needs four "
                              f"knot points per segment), got {n_knots!r}")
         self.n_knots = int(n_knots)
@@ -118,8 +182,11 @@ class UniformCubicBSpline:
         Args:
             t: sample times, s, shape (n,), inside [0, T] (clipped to it).
             T: duration, s, > 0.
-            order: derivative order 0..3.
+            order: derivative order 0..3 (an integer).
         """
+        if not _is_int(order) or not 0 <= order <= 3:
+            raise (ValueError if _is_int(order) else TypeError)(
+                f"order must be an integer 0..3 (the derivative order), got {order!r}")
         return self.bases(t, T, (order,))[0]
 
     def bases(self, t, T: float, orders=(0, 1, 2)) -> list:
@@ -128,15 +195,19 @@ class UniformCubicBSpline:
 
     def bases_array(self, t, T: float, orders=(0, 1, 2)) -> np.ndarray:
         """:meth:`bases` as one array (len(orders), len(t), K), compiled
-        (:mod:`dynmanip_core._bspline_numba`)."""
-        if not T > 0:
-            raise ValueError(f"duration T must be > 0, got {T!r}")
+        (:mod:`dynmanip_core._bspline_numba`).
+
+        Args:
+            t: a sample time or a 1-D array of them, s, finite (clipped to [0, T]).
+            T: duration, s, finite and > 0.
+            orders: a non-empty sequence of derivative orders, integers 0..3.
+        """
+        T = _checked_duration(T)
+        t = _checked_times(t)
+        orders = _orders_array(orders)
         k = kernels("_bspline_numba")
-        if not (type(t) is np.ndarray and t.ndim == 1 and t.dtype == np.float64
-                and t.flags.c_contiguous):
-            t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))
-        return k.bases(t, float(T), self.n_segments, self.n_knots, _orders_array(orders),
-                       _POWER_COEFFS, _DERIV_ARRAY)
+        return k.bases(t, T, self.n_segments, self.n_knots, orders, _POWER_COEFFS,
+                       _DERIV_ARRAY)
 
     def bases_0123(self, t: np.ndarray, T: float) -> np.ndarray:
         """:meth:`bases_array` for orders (0, 1, 2, 3) without its argument checks, for
@@ -187,7 +258,7 @@ class UniformCubicBSpline:
 
     def evaluate(self, knots, T: float, t, orders=(0, 1, 2)) -> np.ndarray:
         """theta and its time derivatives at t: array (len(orders), len(t))."""
-        knots = np.asarray(knots, dtype=float)
+        knots = np.asarray(knots, dtype=float)  # (not checked finite: nan knots give nan)
         if knots.shape != (self.n_knots,):
             raise ValueError(f"knots must have shape ({self.n_knots},), got {knots.shape}")
         return np.stack([B @ knots for B in self.bases(t, T, orders)])
@@ -200,7 +271,13 @@ class UniformCubicBSpline:
         Returns:
             (k_max + 1, n): row k is -(t/T) theta^(k+1) - k theta^(k) / T.
         """
-        t = np.atleast_1d(np.asarray(t, dtype=float))
+        T = _checked_duration(T)
+        t = _checked_times(t)
+        values = np.asarray(values, dtype=float)
+        if values.ndim != 2 or values.shape[0] < 2 or values.shape[1] != len(t):
+            raise ValueError(f"values must have shape (k_max + 2, {len(t)}) (derivatives of "
+                             f"orders 0 .. k_max + 1 at the {len(t)} times t, at least two "
+                             f"orders), got {values.shape}")
         k = np.arange(values.shape[0] - 1)[:, None]
         return -(t / T) * values[1:] - k * values[:-1] / T
 
@@ -212,13 +289,19 @@ class UniformCubicBSpline:
         first three (those three alone set theta(0) = (c0 + 4 c1 + c2)/6 and
         dtheta(0) = (c2 - c0)/(2h), h = T / M, and stay on the line).
         """
-        if not T > 0:
-            raise ValueError(f"duration T must be > 0, got {T!r}")
+        T = _checked_duration(T)
+        for name, value in (("theta0", theta0), ("dtheta0", dtheta0)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) \
+                    or not math.isfinite(value):
+                raise (ValueError if isinstance(value, numbers.Real) else TypeError)(
+                    f"{name} must be a finite number, got {value!r}")
         h = T / self.n_segments
         c = theta0 + dtheta0 * h * (np.arange(self.n_knots) - 1.0)
         if shape is not None:
             shape = np.asarray(shape, dtype=float)
             if shape.shape != (self.n_knots,):
                 raise ValueError(f"shape must have shape ({self.n_knots},), got {shape.shape}")
+            if not np.all(np.isfinite(shape)):
+                raise ValueError(f"shape must be finite, got {shape!r}")
             c[3:] += shape[3:]
         return c

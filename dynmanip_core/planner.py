@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import pickle
+from collections.abc import Mapping
 import time
 import warnings
 
@@ -20,7 +22,7 @@ from .bspline import UniformCubicBSpline
 from .contact import pose_on_surface
 from .flight import bang_bang, bang_bang_profile, flight_state, release_state
 from .kinematics import point_acceleration, point_position, point_velocity
-from .model import GRAVITY, Carry, Contact, Library, Task, rot
+from .model import GRAVITY, Carry, Contact, Library, Sequence, Task, rot
 from .motor import inverse_dynamics, object_torque
 from .plan import ArmTrajectory, ObjectTrajectory, Plan, grid_with_steps
 from .problem import ManipulationProblem, settle_angle
@@ -436,6 +438,53 @@ def warm_up():
     slsqp.warm_up_numba()
 
 
+# ------------------------------------------------------------------------ request checks
+def _is_int(x) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
+
+
+def _check_n_random(n_random) -> int:
+    """``n_random`` as an int >= 0, or a TypeError / ValueError naming it."""
+    if not _is_int(n_random):
+        raise TypeError(f"n_random must be an integer >= 0 (random starts after the shaped "
+                        f"ones), got {n_random!r}")
+    if n_random < 0:
+        raise ValueError(f"n_random must be an integer >= 0 (random starts after the shaped "
+                         f"ones), got {n_random!r}")
+    return int(n_random)
+
+
+def _check_mapping(name: str, value, what: str):
+    """``value`` None or a mapping with str keys, or a TypeError naming ``name``."""
+    if value is None:
+        return
+    if not isinstance(value, Mapping):
+        raise TypeError(f"{name} must be a mapping of {what} (or None), got "
+                        f"{type(value).__name__} {value!r}")
+    for key in value:
+        if not isinstance(key, str):
+            raise TypeError(f"{name} must be a mapping of {what}: its keys must be strings, "
+                            f"got the key {key!r}")
+
+
+def _check_request(n_random, options, workers, progress) -> int:
+    """The checks of a planning request's common arguments: ``n_random`` (returned as an
+    int), ``options``, ``workers`` and ``progress``."""
+    n_random = _check_n_random(n_random)
+    _check_mapping("options", options, "planner options (option name -> value)")
+    check_workers(workers)
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress must be a callable (called with each start's record) or "
+                        f"None, got {progress!r}")
+    return n_random
+
+
+def _check_library(library):
+    if not isinstance(library, Library):
+        raise TypeError(f"library must be a Library (dynmanip_core.config.load_library()), "
+                        f"got {type(library).__name__}")
+
+
 def _lookup(library: Library, name: str):
     if name in library.tasks:
         return library.tasks[name]
@@ -459,8 +508,19 @@ def plan(library: Library, name: str, overrides: dict | None = None, progress=No
     earlier call in this process (a copy of it) unless ``cache`` is False.
 
     ``workers`` > 1 solves the starts in that many processes, this one and helpers
-    (:mod:`dynmanip_core.start_pool`); the plan is the same, to the last bit."""
-    check_workers(workers)
+    (:mod:`dynmanip_core.start_pool`); the plan is the same, to the last bit.
+
+    The request is checked before anything is planned (a TypeError / ValueError names the
+    argument): ``name`` a str, ``overrides`` None or a mapping of dotted field paths,
+    ``n_random`` an int >= 0, ``options`` None or a mapping of planner options,
+    ``workers`` an int >= 1, ``progress`` None or a callable."""
+    _check_library(library)
+    if not isinstance(name, str):
+        raise TypeError(f"name must be the name (str) of a task or sequence of the library, "
+                        f"got {name!r}")
+    _check_mapping("overrides", overrides, "dotted task field paths to values, e.g. "
+                                           "{'initial_theta': 0.1}")
+    n_random = _check_request(n_random, options, workers, progress)
     item = _lookup(library, name)
     key = None
     if cache:
@@ -503,8 +563,23 @@ def plan_task(library: Library, task: Task, progress=None, n_random: int = 4,
     round differently; SQP amplifies the last bits into another path, and a task's answer
     would depend on the machine's thread count (the throw with and without its wind-back,
     the rolling throw at mu 1.23 or 1.00).  On matrices of a few hundred rows by a dozen
-    columns one thread is no slower (bench/RESULTS.md, "BLAS threads")."""
-    check_workers(workers)
+    columns one thread is no slower (bench/RESULTS.md, "BLAS threads").
+
+    ``task`` is a Task record (``library.tasks[name]``, or one made from it); a task's name
+    is refused with a TypeError pointing at :func:`plan`, which plans by name (with
+    overrides and the memo).  The other arguments are checked as :func:`plan` checks them."""
+    _check_library(library)
+    if not isinstance(task, Task):
+        if isinstance(task, str):
+            raise TypeError(f"plan_task needs a Task record, e.g. library.tasks[{task!r}], "
+                            f"got the name {task!r}; plan(library, {task!r}) plans a task or "
+                            f"sequence by its name")
+        if isinstance(task, Sequence):
+            raise TypeError(f"plan_task needs a Task record, got the Sequence {task.name!r}; "
+                            f"plan_sequence (or plan(library, {task.name!r})) plans it")
+        raise TypeError(f"plan_task needs a Task record (e.g. library.tasks['carry']), got "
+                        f"{type(task).__name__} {task!r}")
+    n_random = _check_request(n_random, options, workers, progress)
     with threadpool_limits(limits=1, user_api="blas"):
         return _plan_tasks(library, [task], progress, n_random, options, workers)[0]
 
@@ -664,19 +739,35 @@ def verify_plan(library: Library, plan: Plan, density: int = 4) -> dict:
     """Re-check a plan (e.g. one read from a file) without trusting anything it claims: the
     task is taken from the library, the solution (knots, durations, mu) is re-checked densely
     (:func:`dynmanip_core.recheck.recheck`), and the plan's sampled arm trajectory must be
-    the one its solution defines (so a trajectory edited after solving is rejected)."""
+    the one its solution defines (so a trajectory edited after solving is rejected).
+
+    ``density`` (an int >= 4: the re-check's samples per planner sample interval, 4 its
+    least) and the plan's solution are checked first: a ValueError / TypeError names what
+    is wrong, rather than a re-check that reads a solution of the wrong shape (the knots
+    the task's count, a duration > 0 for each of its phases and none other, a finite mu
+    where the task leaves mu free; and a spec's start state, initial_theta with
+    initial_dtheta)."""
+    _check_library(library)
+    if not isinstance(plan, Plan):
+        raise TypeError(f"plan must be a Plan (e.g. Plan.load(path)), got "
+                        f"{type(plan).__name__}")
+    if not _is_int(density):
+        raise TypeError(f"density must be an integer >= 4 (re-check samples per planner "
+                        f"sample interval), got {density!r}")
+    if density < 4:
+        raise ValueError(f"density must be an integer >= 4 (re-check samples per planner "
+                         f"sample interval), got {density!r}")
     if plan.task not in library.tasks:
         raise KeyError(f"plan task {plan.task!r} is not a task of the library (sequences are "
                        f"verified part by part)")
     task = library.tasks[plan.task]
-    if plan.spec.get("initial_theta") is not None:
-        task = apply_overrides(task, {"initial_theta": plan.spec["initial_theta"],
-                                      "initial_dtheta": plan.spec["initial_dtheta"]})
+    task = _spec_start(plan, task)
     problem = ManipulationProblem(library.arm, library.objects[task.object], task)
     problem.add_defaults()
     if not plan.success or plan.arm is None:
         return {"feasible": False, "violations": [{"constraint": "plan", "violation": 1.0,
                                                    "unit": "-", "tolerance": 0.0}]}
+    _check_solution(plan, problem)
     z = list(plan.knots) + [plan.durations[k] for k in problem.phase_keys]
     if problem.mu_free:
         z.append(plan.mu)
@@ -701,6 +792,82 @@ def verify_plan(library: Library, plan: Plan, density: int = 4) -> dict:
         result["feasible"] = False
         result["violations"] = [entry] + result["violations"]
     return result
+
+
+def _spec_start(plan: Plan, task: Task) -> Task:
+    """``task`` started where the plan's spec says it starts (initial_theta and
+    initial_dtheta, both or neither), or a ValueError naming the spec's field."""
+    spec = plan.spec
+    if not isinstance(spec, Mapping):
+        raise TypeError(f"plan {plan.task!r}: spec must be a mapping (the task spec it "
+                        f"solved), got {type(spec).__name__}")
+    keys = ("initial_theta", "initial_dtheta")
+    given = [k for k in keys if spec.get(k) is not None]
+    if not given:
+        return task
+    if len(given) == 1:
+        missing = keys[1 - keys.index(given[0])]
+        raise ValueError(f"plan {plan.task!r}: spec gives {given[0]} "
+                         f"{spec[given[0]]!r} but no {missing} (a start state needs both)")
+    for k in keys:
+        v = spec[k]
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+            raise ValueError(f"plan {plan.task!r}: spec {k} must be a finite number, got "
+                             f"{v!r}")
+    try:
+        return apply_overrides(task, {k: spec[k] for k in keys})
+    except ValueError as exc:
+        raise ValueError(f"plan {plan.task!r}: its spec's start state does not fit the "
+                         f"library's task: {exc}") from None
+
+
+def _check_solution(plan: Plan, problem: ManipulationProblem):
+    """Raise a ValueError / TypeError naming the field of ``plan``'s solution (knots,
+    durations, mu) that does not fit ``problem``'s task: K finite knots, a finite duration
+    > 0 for each phase and none other, and a finite mu if the task leaves mu free."""
+    name = plan.task
+    K = problem.K
+    knots = plan.knots
+    if isinstance(knots, (str, bytes, Mapping)) or not hasattr(knots, "__len__"):
+        raise TypeError(f"plan {name!r}: knots must be a list of {K} numbers, got "
+                        f"{type(knots).__name__}")
+    if len(knots) != K:
+        raise ValueError(f"plan {name!r}: expected {K} knots (task {problem.task.name!r} has "
+                         f"knots: {K}), got {len(knots)}")
+    for i, c in enumerate(knots):
+        if isinstance(c, (bool, np.bool_)) or not isinstance(c, numbers.Real):
+            raise TypeError(f"plan {name!r}: knots[{i}] must be a number, got {c!r}")
+        if not math.isfinite(c):
+            raise ValueError(f"plan {name!r}: knots[{i}] must be finite, got {float(c)!r}")
+    durations = plan.durations
+    if not isinstance(durations, Mapping):
+        raise TypeError(f"plan {name!r}: durations must be a mapping of phase -> duration "
+                        f"(s), got {type(durations).__name__}")
+    keys = problem.phase_keys
+    missing = [k for k in keys if k not in durations]
+    extra = [k for k in durations if k not in keys]
+    if missing or extra:
+        raise ValueError(f"plan {name!r}: durations must give exactly the task's phases "
+                         f"{', '.join(keys)}; "
+                         + "; ".join(p for p in (
+                             f"missing {', '.join(map(repr, missing))}" if missing else "",
+                             f"unknown {', '.join(map(repr, extra))}" if extra else "") if p)
+                         + f" (got {dict(durations)!r})")
+    for k in keys:
+        d = durations[k]
+        if isinstance(d, (bool, np.bool_)) or not isinstance(d, numbers.Real):
+            raise TypeError(f"plan {name!r}: durations[{k!r}] must be a number (s), got {d!r}")
+        if not (math.isfinite(d) and d > 0):
+            raise ValueError(f"plan {name!r}: durations[{k!r}] must be a finite duration > 0 "
+                             f"(s), got {float(d)!r}")
+    if problem.mu_free:
+        mu = plan.mu
+        if isinstance(mu, (bool, np.bool_)) or not isinstance(mu, numbers.Real):
+            raise TypeError(f"plan {name!r}: mu must be a number (the task leaves mu free), "
+                            f"got {mu!r}")
+        if not math.isfinite(mu):
+            raise ValueError(f"plan {name!r}: mu must be finite (the task leaves mu free), "
+                             f"got {float(mu)!r}")
 
 
 def task_spec(task: Task) -> dict:
@@ -913,9 +1080,14 @@ def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
     before it did, so such primitives (and the first) are planned together
     (:func:`_plan_tasks`: with ``workers`` > 1 their starts share the helpers); one that
     follows another primitive directly is planned once that one's plan gives its start.
-    The plans are those of planning step by step, to the last bit."""
+    The plans are those of planning step by step, to the last bit.  The arguments are
+    checked as :func:`plan` checks them; ``seq`` must be a Sequence record."""
     from .contact import edge_contact, grasp_margins
-    check_workers(workers)
+    _check_library(library)
+    if not isinstance(seq, Sequence):
+        raise TypeError(f"plan_sequence needs a Sequence record (e.g. library.sequences"
+                        f"['demo']), got {type(seq).__name__} {seq!r}")
+    n_random = _check_request(n_random, options, workers, progress)
     obj = library.objects[seq.object]
     arm = library.arm
     steps = list(seq.steps)

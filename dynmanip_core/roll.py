@@ -25,6 +25,7 @@ the same arithmetic in Python and numpy, with the same results to the last bit.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,6 +120,57 @@ class _RollODE:
         return dpsi, f1, d_psi, (d_th, d_dth, d_ddth)
 
 
+def _as_float_array(name, value):
+    if value is None or isinstance(value, (str, bytes)):
+        raise TypeError(f"{name} must be an array of numbers, got {value!r}")
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be an array of numbers, got {value!r}") from None
+
+
+def _check_roll_arguments(u_half, h, y0, du_half, dh, dy0):
+    """Raise a ValueError / TypeError naming the argument of :func:`integrate_roll` whose
+    shape or value breaks its contract."""
+    u = _as_float_array("u_half", u_half)
+    if u.ndim != 2 or u.shape[1] != 3 or u.shape[0] % 2 != 1:
+        raise ValueError(f"u_half must have shape (2N + 1, 3): the arm state (theta, dtheta, "
+                         f"ddtheta) at an odd number 2N + 1 >= 1 of half-step times; got "
+                         f"shape {u.shape}")
+    n_half = u.shape[0]
+    if isinstance(h, (bool, np.bool_)) or not isinstance(h, (numbers.Real, np.ndarray)) \
+            or np.ndim(h) != 0:
+        raise TypeError(f"h must be a real number > 0 (the RK4 step, s), got {h!r}")
+    if not (float(h) > 0 and math.isfinite(float(h))):
+        raise ValueError(f"h must be a finite step > 0 (s), got {float(h)!r}")
+    y = _as_float_array("y0", y0)
+    if y.shape != (2,):
+        raise ValueError(f"y0 must be (psi0, dpsi0), shape (2,), got shape {y.shape}: {y0!r}")
+    if not np.all(np.isfinite(y)):
+        raise ValueError(f"y0 must be finite, got {y0!r}")
+    given = [name for name, v in (("du_half", du_half), ("dh", dh), ("dy0", dy0))
+             if v is not None]
+    if not given:
+        return
+    if len(given) < 3:
+        missing = [name for name in ("du_half", "dh", "dy0") if name not in given]
+        raise ValueError(f"sensitivities need du_half, dh and dy0 together; got "
+                         f"{', '.join(given)} without {', '.join(missing)}")
+    du = _as_float_array("du_half", du_half)
+    if du.ndim != 3 or du.shape[:2] != (n_half, 3):
+        raise ValueError(f"du_half must have shape ({n_half}, 3, n) (d u_half / dz, u_half "
+                         f"having {n_half} rows), got shape {du.shape}")
+    n = du.shape[2]
+    dh_a = _as_float_array("dh", dh)
+    if dh_a.shape != (n,):
+        raise ValueError(f"dh must have shape ({n},) (dh/dz, n = {n} from du_half), got "
+                         f"shape {dh_a.shape}")
+    dy0_a = _as_float_array("dy0", dy0)
+    if dy0_a.shape != (2, n):
+        raise ValueError(f"dy0 must have shape (2, {n}) (dy0/dz, n = {n} from du_half), got "
+                         f"shape {dy0_a.shape}")
+
+
 def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0=None):
     """RK4 of the roll ODE on a uniform grid of N steps of length h.
 
@@ -133,7 +185,15 @@ def integrate_roll(geom: RollGeometry, u_half, h, y0, du_half=None, dh=None, dy0
         dy0: optional (2, n) dy0/dz.
     Returns:
         y (N + 1, 2) at the step times, and dy (N + 1, 2, n) if sensitivities were given.
+
+    The arguments are checked against that contract (a ValueError / TypeError names the
+    one that is wrong): u_half a 2-D array of 2N + 1 rows (an odd number, N >= 0) of 3
+    columns, h a finite step > 0, y0 two finite numbers, and du_half, dh and dy0 either all
+    None or all given with the shapes above (the same N and n).  The compiled kernel reads
+    u_half by those shapes unchecked, and :class:`RollRK4` (the planner's per-iterate call)
+    does not check them.
     """
+    _check_roll_arguments(u_half, h, y0, du_half, dh, dy0)
     run = RollRK4(geom, u_half, h, y0)
     if du_half is None:
         return run.y
