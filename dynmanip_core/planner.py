@@ -443,15 +443,19 @@ def _is_int(x) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
 
 
+def _check_int(name: str, value, minimum: int, meaning: str) -> int:
+    """``value`` as an int >= ``minimum``, or a TypeError / ValueError naming it."""
+    message = f"{name} must be an integer >= {minimum} ({meaning}), got {value!r}"
+    if not _is_int(value):
+        raise TypeError(message)
+    if value < minimum:
+        raise ValueError(message)
+    return int(value)
+
+
 def _check_n_random(n_random) -> int:
     """``n_random`` as an int >= 0, or a TypeError / ValueError naming it."""
-    if not _is_int(n_random):
-        raise TypeError(f"n_random must be an integer >= 0 (random starts after the shaped "
-                        f"ones), got {n_random!r}")
-    if n_random < 0:
-        raise ValueError(f"n_random must be an integer >= 0 (random starts after the shaped "
-                         f"ones), got {n_random!r}")
-    return int(n_random)
+    return _check_int("n_random", n_random, 0, "random starts after the shaped ones")
 
 
 def _check_mapping(name: str, value, what: str):
@@ -751,12 +755,7 @@ def verify_plan(library: Library, plan: Plan, density: int = 4) -> dict:
     if not isinstance(plan, Plan):
         raise TypeError(f"plan must be a Plan (e.g. Plan.load(path)), got "
                         f"{type(plan).__name__}")
-    if not _is_int(density):
-        raise TypeError(f"density must be an integer >= 4 (re-check samples per planner "
-                        f"sample interval), got {density!r}")
-    if density < 4:
-        raise ValueError(f"density must be an integer >= 4 (re-check samples per planner "
-                         f"sample interval), got {density!r}")
+    _check_int("density", density, 4, "re-check samples per planner sample interval")
     if plan.task not in library.tasks:
         raise KeyError(f"plan task {plan.task!r} is not a task of the library (sequences are "
                        f"verified part by part)")

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 
 from dynmanip_core.config import load_library
-from dynmanip_core.model import (Arm, Contact, Library, Motor, Obstacle, RigidObject, Surface,
-                                 Task, World)
-from dynmanip_core.plan import ArmTrajectory, Plan
+from dynmanip_core.model import Arm, Contact, Motor, Obstacle, RigidObject, Surface
+from dynmanip_core.plan import Plan
 from dynmanip_core.planner import plan as plan_task
 from dynmanip_core.robustness import disturbance, tracking_tolerance
 from dynmanip_core.simulator import (SIM_DEFAULTS, SIM_OPTION_RANGES, FreeState,
                                      ObjectSimulator, replay_plan, simulate)
+from test_simulator import swing_library, swing_plan as _swing_plan  # test/, beside this
 
 MOTOR = Motor(rotor_inertia=0.15, peak_torque=150.0, max_speed=10.0, viscous=0.3, coulomb=2.0,
               torque_lag=0.004)
@@ -291,25 +291,12 @@ def test_a_motion_that_goes_bad_later_is_named():
 
 # --------------------------------------------------------------------------- 6. replay
 def swing_plan(success=True):
-    """A hand-built plan: the block held on the top while the arm swings 0 -> 0.5 rad."""
-    t = np.arange(0.0, 1.5 + 1e-9, 0.002)
-    A, T = 2.0, 0.5
-    th = np.where(t < T, 0.5 * A * t * t,
-                  np.where(t < 2 * T, A * T * T / 2 + A * T * (t - T) - 0.5 * A * (t - T) ** 2,
-                           A * T * T))
-    dth = np.where(t < T, A * t, np.where(t < 2 * T, A * T - A * (t - T), 0.0))
-    ddth = np.where(t < T, A, np.where(t < 2 * T, -A, 0.0))
-    arm = ArmTrajectory(t, th, dth, ddth, np.zeros_like(t), ["g1"] * len(t))
-    ref = simulate(ARM, BLOCK, 1.6, ON_TOP, arm, 1.5)
-    pose = [float(v) for v in ref.final_pose]
-    return Plan("swing", success, "hand-built", mu=0.3, arm=arm,
-                phases=[{"name": "g1", "mode": "grasp", "start": 0.0, "end": 1.0}],
-                goal={"pose": pose})
+    """test_simulator's hand-built plan (the block held on the top while the arm swings 0 ->
+    0.5 rad and holds), ``success`` as given."""
+    return dataclasses.replace(_swing_plan(BLOCK, ON_TOP), success=success)
 
 
-SWING_LIBRARY = Library(arm=ARM, objects={"block": BLOCK},
-                        tasks={"swing": Task("swing", "block", "g", 7, 20, 0.0, 0.0, ON_TOP)},
-                        world=World(1.6))
+SWING_LIBRARY = swing_library(BLOCK, ON_TOP)
 
 
 @pytest.fixture(scope="module")
