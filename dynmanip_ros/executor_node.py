@@ -323,7 +323,9 @@ class ExecutorNode(Node):
                     "error": f"new plan refused: {reason} (the arm brakes to rest there)",
                     "preempted_run": preempted.id, "rest_theta": rest,
                     "brake_time": brake.duration})
-            t_start = t_h + brake.duration + 0.05
+            # on the setpoint grid, as a fresh run starts (the servo steps lie on it too)
+            t_start = cv.on_grid(t_h + brake.duration + 0.05, self.epoch_ns,
+                                 1.0 / self.p["rate"], up=True)
             self.schedule.take_over(t_start, traj, "plan")
         else:
             # on the setpoint grid of absolute time (the driver's servo steps lie on it too),

@@ -313,6 +313,7 @@ def test_preempting_during_a_dwell_hands_over_to_the_new_plan(suite, library):
     ok, second = client.call("/executor/execute")
     assert ok, second
     assert second["preempted_run"] == first["run"]
+    assert second["start_stamp"] % 2_000_000 == 0  # on the 500 Hz grid, as a fresh run
     assert not client.wait_result(first["run"], 5.0)["success"]
     result = client.wait_result(second["run"], 15.0)
     assert result["success"], result
