@@ -23,10 +23,10 @@ basis(k) = S^(k)(u) (M / T)^k.  At fixed t the duration enters through u, which 
 from __future__ import annotations
 
 import math
-import numbers
 
 import numpy as np
 
+from .checks import is_int, is_real
 from .compiled import kernels
 
 # Rows: power of tau (1, tau, tau^2, tau^3); columns: the four basis functions B0..B3.
@@ -72,11 +72,6 @@ def _row_starts(n, K):
 _ORDERS: dict = {}
 
 
-def _is_int(x) -> bool:
-    """Whether x is an integer (Python's or numpy's), not a bool."""
-    return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
-
-
 def _orders_array(orders) -> np.ndarray:
     """``orders`` as the kernel's int64 array (memoised: the planner's few tuples).
 
@@ -89,7 +84,7 @@ def _orders_array(orders) -> np.ndarray:
     key = tuple(orders)
     if not key:
         raise ValueError("orders must name at least one derivative order (0..3), got ()")
-    if not all(_is_int(k) for k in key):
+    if not all(is_int(k) for k in key):
         raise TypeError(f"derivative orders must be integers 0..3, got {key!r}")
     arr = _ORDERS.get(orders) if isinstance(orders, tuple) else None
     if arr is None:
@@ -105,9 +100,7 @@ def _orders_array(orders) -> np.ndarray:
 def _checked_duration(T, name: str = "T") -> float:
     """A duration (s) as a float, or a TypeError / ValueError naming it: a real number (not a
     bool, a string or None), finite and > 0."""
-    if isinstance(T, (bool, np.bool_)) or not (
-            isinstance(T, numbers.Real) or (isinstance(T, np.ndarray) and T.ndim == 0
-                                            and T.dtype.kind in "fiu")):
+    if not is_real(T, arrays=True):
         raise TypeError(f"duration {name} must be a real number > 0 (s), got {T!r}")
     value = float(T)
     if not (value > 0 and math.isfinite(value)):
@@ -167,7 +160,7 @@ class UniformCubicBSpline:
     def __init__(self, n_knots: int):
         # an integer (or a float of integer value, as a config's 7.0: the loader and the
         # overrides name that themselves); not a bool, None, a string, nan or inf
-        if isinstance(n_knots, (bool, np.bool_)) or not isinstance(n_knots, numbers.Real):
+        if not is_real(n_knots):
             raise TypeError(f"n_knots must be an integer >= 4 (a cubic B-spline needs four "
                             f"knot points per segment), got {n_knots!r}")
         if not math.isfinite(n_knots) or int(n_knots) != n_knots or n_knots < 4:
@@ -184,8 +177,8 @@ class UniformCubicBSpline:
             T: duration, s, > 0.
             order: derivative order 0..3 (an integer).
         """
-        if not _is_int(order) or not 0 <= order <= 3:
-            raise (ValueError if _is_int(order) else TypeError)(
+        if not is_int(order) or not 0 <= order <= 3:
+            raise (ValueError if is_int(order) else TypeError)(
                 f"order must be an integer 0..3 (the derivative order), got {order!r}")
         return self.bases(t, T, (order,))[0]
 
@@ -291,9 +284,8 @@ class UniformCubicBSpline:
         """
         T = _checked_duration(T)
         for name, value in (("theta0", theta0), ("dtheta0", dtheta0)):
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) \
-                    or not math.isfinite(value):
-                raise (ValueError if isinstance(value, numbers.Real) else TypeError)(
+            if not is_real(value) or not math.isfinite(value):
+                raise (ValueError if is_real(value) else TypeError)(
                     f"{name} must be a finite number, got {value!r}")
         h = T / self.n_segments
         c = theta0 + dtheta0 * h * (np.arange(self.n_knots) - 1.0)

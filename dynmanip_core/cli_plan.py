@@ -169,8 +169,7 @@ def preflight(library, name: str, overrides: dict, options: dict):
     exists, overrides apply (to a task only), each task's object exists, and the problem
     can be set up with the options (dynmanip_core.problem.check_options and the task's
     geometry).  Raises UsageError."""
-    from .planner import apply_overrides
-    from .problem import ManipulationProblem
+    from .planner import apply_overrides, check_task_setup
     try:
         if name in library.tasks:
             tasks = [apply_overrides(library.tasks[name], overrides)]
@@ -184,9 +183,7 @@ def preflight(library, name: str, overrides: dict, options: dict):
             known = sorted(list(library.tasks) + list(library.sequences))
             raise KeyError(f"unknown task {name!r}; known: {', '.join(known)}")
         for task in tasks:
-            if task.object not in library.objects:
-                raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
-            ManipulationProblem(library.arm, library.objects[task.object], task, options)
+            check_task_setup(library, task, options)
     except (KeyError, ValueError) as exc:  # ConfigError is a ValueError
         raise UsageError(error_text(exc)) from None
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 import os
 import re
 import weakref
@@ -39,6 +38,7 @@ import numpy as np
 import yaml
 
 from . import resources
+from .checks import is_int, is_real
 from .model import (Arm, CatchGoal, Carry, Contact, Library, Motor, Obstacle, RigidObject,
                     Sequence, StateGoal, Surface, Task, World)
 
@@ -202,7 +202,7 @@ def _named_mapping(src, key, value, what) -> dict:
 
 
 def _number(src, key, value, *, positive=False, nonnegative=False) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         hint = ""
         if isinstance(value, str) and re.fullmatch(r"[-+]?\d+(\.\d*)?[eE][-+]?\d+", value):
             hint = " (YAML reads an exponent without a decimal point as text: write e.g. 1.0e-3)"
@@ -218,7 +218,7 @@ def _number(src, key, value, *, positive=False, nonnegative=False) -> float:
 
 
 def _integer(src, key, value, *, minimum=None) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+    if not is_int(value):
         raise src.error(key, f"expected an integer, got {_type_name(value)}")
     if minimum is not None and value < minimum:
         raise src.error(key, f"must be at least {minimum}, got {value}")
@@ -854,7 +854,7 @@ def _planner_option(src, key, name, value):
     if kind == "real_or_none":
         if value is None:
             return None
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        if not is_real(value):
             raise src.error(key, f"expected a number or null (off), got {_type_name(value)}")
     lo, hi, lo_open, hi_open = rule[1:]
     if math.isinf(hi) and lo == 0.0:  # the accessor's own words

@@ -15,11 +15,11 @@ release point ... a bang-bang trajectory to reach the catching configuration").
 from __future__ import annotations
 
 import math
-import numbers
 
 import numpy as np
 from scipy.optimize import brentq
 
+from .checks import is_int, is_real
 from .model import GRAVITY, RigidObject, perp, rot
 
 G_VEC = np.array([0.0, -GRAVITY])
@@ -30,10 +30,7 @@ UNIT_TOL = 1e-9  # how far from 1 the length of a line's "unit" normal may be
 def _number(name, value, finite=True):
     """``value`` (a real number, not a bool) as a float, or a TypeError / ValueError naming
     ``name``."""
-    if isinstance(value, (bool, np.bool_)) or not (
-            isinstance(value, numbers.Real)
-            or (isinstance(value, np.ndarray) and value.ndim == 0
-                and value.dtype.kind in "fiu")):
+    if not is_real(value, arrays=True):
         raise TypeError(f"{name} must be a real number, got {value!r}")
     value_f = float(value)
     if finite and not math.isfinite(value_f):
@@ -173,7 +170,7 @@ def polygon_landing_time(obj: RigidObject, x0, v0, phi0, omega0, point, normal, 
     t_max_f = _number("t_max", t_max, finite=False)
     if not (t_max_f > 0 and math.isfinite(t_max_f)):
         raise ValueError(f"t_max must be a finite time > 0 (s), got {t_max_f!r}")
-    if isinstance(n_grid, (bool, np.bool_)) or not isinstance(n_grid, numbers.Integral):
+    if not is_int(n_grid):
         raise TypeError(f"n_grid must be an integer >= 1 (grid intervals), got {n_grid!r}")
     if n_grid < 1:
         raise ValueError(f"n_grid must be an integer >= 1 (grid intervals), got {n_grid!r}")

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import json
 import math
-import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .checks import is_real
 
 SCHEMA = "dynmanip.plan/1"
 
@@ -29,19 +30,13 @@ def _shown(x, limit=60) -> str:
     return r if len(r) <= limit else r[:limit - 3] + "..."
 
 
-def _is_real(x) -> bool:
-    """A real number: int, float or a numpy one, not a bool."""
-    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
-
-
 def check_number(where: str, name: str, value, expected: str = "a finite number",
                  ok=None) -> float:
     """Refuse a scalar argument that is not a finite real number (TypeError for what is not
     a number at all: None, a string, a bool, an array; ValueError for NaN, +-inf, or a number
     ``ok(v)`` rejects), naming ``where``, the argument, its value and ``expected``.  Returns
     it as a float, for further checks; callers compute with the value they were given."""
-    if not _is_real(value) and not (isinstance(value, np.ndarray) and value.ndim == 0
-                                    and value.dtype.kind in "iuf"):
+    if not is_real(value, arrays=True):
         raise TypeError(f"{where}: {name} must be {expected}, got {_shown(value)} "
                         f"({type(value).__name__})")
     v = float(value)
@@ -63,7 +58,7 @@ def _float_array(record: str, name: str, value) -> np.ndarray:
         raise TypeError(f"{record} {name}: expected a 1-D sequence of numbers, got {got}")
     if a.dtype.kind == "O":
         # ints beyond int64 are numbers; None (null in a file) reads as NaN, refused below
-        bad = [v for v in a.tolist() if v is not None and not _is_real(v)]
+        bad = [v for v in a.tolist() if v is not None and not is_real(v)]
         if bad:
             raise TypeError(f"{record} {name}: expected a 1-D sequence of numbers, found "
                             f"{_shown(bad[0])} ({type(bad[0]).__name__})")
@@ -272,7 +267,7 @@ class Plan:
         if not isinstance(self.success, (bool, np.bool_)):
             raise TypeError(f"plan success: expected True or False, got {_shown(self.success)} "
                             f"({type(self.success).__name__})")
-        if not _is_real(self.mu):
+        if not is_real(self.mu):
             raise TypeError(f"plan mu: expected a number (NaN without a solution), got "
                             f"{_shown(self.mu)} ({type(self.mu).__name__})")
         if math.isinf(self.mu):

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 import pickle
 from collections.abc import Mapping
 import time
@@ -19,6 +18,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .bspline import UniformCubicBSpline
+from .checks import is_int, is_real
 from .contact import pose_on_surface
 from .flight import bang_bang, bang_bang_profile, flight_state, release_state
 from .kinematics import point_acceleration, point_position, point_velocity
@@ -61,6 +61,17 @@ def apply_overrides(task: Task, overrides: dict | None, library: Library | None 
         task = _replace_path(task, parts, value, path)
     _check_overridden(original, task, paths, library)
     return task
+
+
+def check_task_setup(library: Library, task: Task, options: dict | None = None) -> None:
+    """Set ``task``'s NLP up as the planner will (:class:`ManipulationProblem`: the options
+    and the geometry of its contacts and roll) and drop it: the checks that only that set-up
+    makes, for callers that refuse a request before planning it (the CLI, the planner
+    node's parameters, the bring-up's ``--param``).  KeyError for an unknown object,
+    ValueError naming what else fails."""
+    if task.object not in library.objects:
+        raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
+    ManipulationProblem(library.arm, library.objects[task.object], task, options)
 
 
 def _override_error(task, paths, field, problem) -> ValueError:
@@ -439,14 +450,10 @@ def warm_up():
 
 
 # ------------------------------------------------------------------------ request checks
-def _is_int(x) -> bool:
-    return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
-
-
 def _check_int(name: str, value, minimum: int, meaning: str) -> int:
     """``value`` as an int >= ``minimum``, or a TypeError / ValueError naming it."""
     message = f"{name} must be an integer >= {minimum} ({meaning}), got {value!r}"
-    if not _is_int(value):
+    if not is_int(value):
         raise TypeError(message)
     if value < minimum:
         raise ValueError(message)
@@ -810,7 +817,7 @@ def _spec_start(plan: Plan, task: Task) -> Task:
                          f"{spec[given[0]]!r} but no {missing} (a start state needs both)")
     for k in keys:
         v = spec[k]
-        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+        if not is_real(v) or not math.isfinite(v):
             raise ValueError(f"plan {plan.task!r}: spec {k} must be a finite number, got "
                              f"{v!r}")
     try:
@@ -834,7 +841,7 @@ def _check_solution(plan: Plan, problem: ManipulationProblem):
         raise ValueError(f"plan {name!r}: expected {K} knots (task {problem.task.name!r} has "
                          f"knots: {K}), got {len(knots)}")
     for i, c in enumerate(knots):
-        if isinstance(c, (bool, np.bool_)) or not isinstance(c, numbers.Real):
+        if not is_real(c):
             raise TypeError(f"plan {name!r}: knots[{i}] must be a number, got {c!r}")
         if not math.isfinite(c):
             raise ValueError(f"plan {name!r}: knots[{i}] must be finite, got {float(c)!r}")
@@ -854,14 +861,14 @@ def _check_solution(plan: Plan, problem: ManipulationProblem):
                          + f" (got {dict(durations)!r})")
     for k in keys:
         d = durations[k]
-        if isinstance(d, (bool, np.bool_)) or not isinstance(d, numbers.Real):
+        if not is_real(d):
             raise TypeError(f"plan {name!r}: durations[{k!r}] must be a number (s), got {d!r}")
         if not (math.isfinite(d) and d > 0):
             raise ValueError(f"plan {name!r}: durations[{k!r}] must be a finite duration > 0 "
                              f"(s), got {float(d)!r}")
     if problem.mu_free:
         mu = plan.mu
-        if isinstance(mu, (bool, np.bool_)) or not isinstance(mu, numbers.Real):
+        if not is_real(mu):
             raise TypeError(f"plan {name!r}: mu must be a number (the task leaves mu free), "
                             f"got {mu!r}")
         if not math.isfinite(mu):

@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .simulator import _is_real, replay_plan
+from .checks import is_real
+from .simulator import replay_plan
 
 # rad: peak disturbances tried, smallest first (0.1 mrad to 20 mrad)
 DEFAULT_AMPLITUDES = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
@@ -38,7 +39,7 @@ def disturbance(amplitude: float, frequency: float, phase: float, t0: float, dur
     """The callable t -> (e, e', e'') of the module docstring (rad, rad/s, rad/s^2)."""
     for name, value in (("amplitude", amplitude), ("frequency", frequency),
                         ("duration", duration), ("phase", phase), ("t0", t0)):
-        if not _is_real(value):
+        if not is_real(value, arrays=True):
             raise TypeError(f"{name} must be a real number, got {value!r} of type "
                             f"{type(value).__name__}")
     for name, value in (("amplitude", amplitude), ("frequency", frequency),
@@ -71,7 +72,7 @@ def disturbance(amplitude: float, frequency: float, phase: float, t0: float, dur
 def _numbers(name, values, unit) -> list:
     """The entries of ``values`` (a sequence of real numbers) as a list; TypeError naming
     ``name`` for a string, a single number or an entry that is not a real number."""
-    if isinstance(values, (str, bytes)) or _is_real(values):
+    if isinstance(values, (str, bytes)) or is_real(values, arrays=True):
         raise TypeError(f"{name} must be a sequence of numbers ({unit}), got {values!r}")
     try:
         items = list(values)
@@ -79,7 +80,7 @@ def _numbers(name, values, unit) -> list:
         raise TypeError(f"{name} must be a sequence of numbers ({unit}), got {values!r} of "
                         f"type {type(values).__name__}") from None
     for v in items:
-        if not _is_real(v):
+        if not is_real(v, arrays=True):
             raise TypeError(f"{name} must be a sequence of numbers ({unit}), got {values!r} "
                             f"with {v!r} of type {type(v).__name__}")
     return items
@@ -142,7 +143,7 @@ def tracking_tolerance(plan, library, mu_true: float, amplitudes=DEFAULT_AMPLITU
         raise ValueError("phases must not be empty")
     if not all(math.isfinite(p) for p in phs):
         raise ValueError(f"phases must be finite numbers (rad), got {list(phases)!r}")
-    if not _is_real(frequency):
+    if not is_real(frequency, arrays=True):
         raise TypeError(f"frequency must be a real number (Hz), got {frequency!r} of type "
                         f"{type(frequency).__name__}")
     if not (math.isfinite(frequency) and frequency > 0):

@@ -25,11 +25,11 @@ the same arithmetic in Python and numpy, with the same results to the last bit.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import is_real
 from .compiled import kernels
 from .model import GRAVITY, RigidObject, Surface, cross2, perp, rot
 
@@ -138,8 +138,7 @@ def _check_roll_arguments(u_half, h, y0, du_half, dh, dy0):
                          f"ddtheta) at an odd number 2N + 1 >= 1 of half-step times; got "
                          f"shape {u.shape}")
     n_half = u.shape[0]
-    if isinstance(h, (bool, np.bool_)) or not isinstance(h, (numbers.Real, np.ndarray)) \
-            or np.ndim(h) != 0:
+    if not is_real(h, arrays=True):
         raise TypeError(f"h must be a real number > 0 (the RK4 step, s), got {h!r}")
     if not (float(h) > 0 and math.isfinite(float(h))):
         raise ValueError(f"h must be a finite step > 0 (s), got {float(h)!r}")

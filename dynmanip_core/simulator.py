@@ -119,12 +119,12 @@ Example:
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
+from .checks import is_int, is_real
 from .contact import flush_angle, roll_bounds
 from .model import GRAVITY, Contact, Obstacle, Surface
 from .plan import ArmTrajectory, ObjectTrajectory
@@ -187,20 +187,9 @@ _POINT_S_TOL = 1e-9  # m: a point contact this far past a surface's end is still
 # ---------------------------------------------------------------------------------------------
 # argument checks (construction and the start of simulate; step keeps to scalar tests)
 
-def _is_real(value) -> bool:
-    """A real number: int, float, a numpy real scalar or 0-d array; not a bool or a string."""
-    if isinstance(value, float):
-        return True
-    if isinstance(value, (bool, np.bool_)):
-        return False
-    if isinstance(value, numbers.Real):
-        return True
-    return isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf"
-
-
 def _real(name, value, what="") -> float:
     """``value`` as a float, or TypeError naming ``name`` if it is not a real number."""
-    if not _is_real(value):
+    if not is_real(value, arrays=True):
         raise TypeError(f"{name} must be a real number{' (' + what + ')' if what else ''}, "
                         f"got {value!r} of type {type(value).__name__}")
     return float(value)
@@ -217,7 +206,7 @@ def _finite(name, value, what="") -> float:
 
 def _index(name, value, count, what) -> int:
     """An integer index 0 <= value < count (an int or numpy integer; not a bool or float)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+    if not is_int(value):
         raise TypeError(f"{name} must be an integer {what} index (0..{count - 1}), got "
                         f"{value!r} of type {type(value).__name__}")
     return int(value)
@@ -235,7 +224,7 @@ def _check_options(max_substep, options) -> dict:
     for name, value in given.items():
         lo, hi, unit, why = SIM_OPTION_RANGES[name]
         if name == "max_events_per_step":
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+            if not is_int(value):
                 raise TypeError(f"max_events_per_step must be an integer from {lo} to {hi}, "
                                 f"got {value!r} of type {type(value).__name__} ({why})")
             v = int(value)
@@ -244,7 +233,7 @@ def _check_options(max_substep, options) -> dict:
                                  f"got {value!r} ({why})")
         else:
             kind = "a positive finite number" if lo > 0 else "a finite number"
-            if not _is_real(value):
+            if not is_real(value, arrays=True):
                 raise TypeError(f"{name} must be {kind} from {lo:g} to {hi:g} {unit}, got "
                                 f"{value!r} of type {type(value).__name__} ({why})")
             v = float(value)
@@ -281,7 +270,7 @@ def _check_world_surfaces(world_surfaces) -> tuple:
                             f"got {s!r} of type {type(s).__name__}")
         if isinstance(s, Obstacle):
             t = s.thickness
-            if not _is_real(t) or not (math.isfinite(float(t)) and float(t) > 0):
+            if not is_real(t, arrays=True) or not (math.isfinite(float(t)) and float(t) > 0):
                 raise ValueError(f"world_surfaces[{i}] ({s.name!r}): obstacle thickness must "
                                  f"be a positive finite number of metres, got {t!r}")
             try:
@@ -1297,7 +1286,7 @@ class ObjectSimulator:
                 and type(ddtheta) is float and type(jerk) is float):
             for name, v in (("dt", dt), ("theta", theta), ("dtheta", dtheta),
                             ("ddtheta", ddtheta), ("jerk", jerk)):
-                if not _is_real(v):
+                if not is_real(v, arrays=True):
                     raise TypeError(f"step: {name} must be a real number, got {v!r} of type "
                                     f"{type(v).__name__}")
         dt = float(dt)
@@ -1517,7 +1506,7 @@ def _arm_values(name, got, t, exact=False, what="(theta, dtheta, ddtheta)"):
                         f"{'exactly ' if exact else ''}three numbers (rad, rad/s, rad/s^2); at "
                         f"t={t!r} it returned {got!r}") from None
     for v in vals:
-        if not _is_real(v):
+        if not is_real(v, arrays=True):
             raise TypeError(f"{name}(t) must return {what} as real numbers; "
                             f"at t={t!r} it returned {got!r}, with {v!r} of type "
                             f"{type(v).__name__}")
@@ -1782,7 +1771,7 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
         raise ValueError(f"plan {plan.task!r}: goal has no 'pose' [x, y, phi] to compare with"
                          + ("" if pose is None else f" (got {pose!r})"))
     for name, v in zip(("x", "y", "phi"), pose):
-        if not _is_real(v):
+        if not is_real(v, arrays=True):
             raise TypeError(f"plan {plan.task!r}: goal pose {name} must be a real number, got "
                             f"{v!r} of type {type(v).__name__} (pose {pose!r})")
         if not math.isfinite(v):
@@ -1814,7 +1803,8 @@ def replay_plan(plan, library, mu_true, settle=1.0, dt=1e-3, world_surfaces=None
     traj = plan.arm
     t0, t_last = float(traj.t[0]), float(traj.t[-1])
     th_last = float(traj.theta[-1])
-    if _is_real(dt) and float(dt) > 0 and not (t_last + settle - t0) / float(dt) <= MAX_SIM_STEPS:
+    if is_real(dt, arrays=True) and float(dt) > 0 \
+            and not (t_last + settle - t0) / float(dt) <= MAX_SIM_STEPS:
         raise ValueError(f"settle {settle_given!r} s after the plan's {t_last - t0:.3g} s, at dt "
                          f"{dt!r} s, is more than the {MAX_SIM_STEPS:.0e} steps a replay may "
                          f"take: use a shorter settle (or a longer dt)")

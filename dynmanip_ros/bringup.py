@@ -160,20 +160,16 @@ def _check_task_overrides(values: dict, library):
     """The planner's ``tasks.<task>.<field>`` parameters of each task together, applied to
     the task as the planner will apply them (its geometry set up, as its parameter check
     does); ValueError naming them."""
-    from dynmanip_core.planner import apply_overrides
-    from dynmanip_core.problem import ManipulationProblem
-    from .planner_node import override_specs
+    from dynmanip_core.planner import apply_overrides, check_task_setup
+    from .planner_node import override_specs, overrides_from
     for task in library.tasks.values():
-        overrides = {}
-        for spec, path, default in override_specs(library, task):
-            if spec.name in values and values[spec.name] != default:
-                value = values[spec.name]
-                overrides[path] = None if (path == "mu_fixed" and value == 0.0) else value
+        overrides = overrides_from([(spec.name, path, default) for spec, path, default
+                                    in override_specs(library, task)], values)
         if not overrides:
             continue
         try:
             task = apply_overrides(task, overrides)
-            ManipulationProblem(library.arm, library.objects[task.object], task)
+            check_task_setup(library, task)
         except (ValueError, KeyError) as exc:
             msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
             names = ", ".join(f"planner.tasks.{task.name}.{p}" for p in overrides)

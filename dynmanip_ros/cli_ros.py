@@ -16,15 +16,10 @@ import time
 from pathlib import Path
 
 from dynmanip_core import UsageError
+from dynmanip_core.cli_simulate import positive_number
 
 PAPER_TASKS = ("snatch", "throw", "roll", "rolling_throw")
 DEMO_SEQUENCE = "demo"
-
-
-def _seconds(text):
-    """An argparse type: a positive finite number of seconds."""
-    from dynmanip_core.cli_simulate import positive_number
-    return positive_number(text)
 
 
 def register(subparsers):
@@ -35,7 +30,7 @@ def register(subparsers):
     _common(p)
     p.add_argument("--nodes", default="planner,executor,nsk_driver",
                    help="comma-separated subset of the nodes to run (default: all three)")
-    p.add_argument("--duration", type=_seconds, default=None, metavar="S",
+    p.add_argument("--duration", type=positive_number, default=None, metavar="S",
                    help="stop after this many seconds (default: run until Ctrl-C)")
     p.set_defaults(func=run_bringup)
 
@@ -54,7 +49,7 @@ def register(subparsers):
     d.add_argument("--no-plots", action="store_true", help="do not draw plots")
     # The demo sequence plans in about 9 s inside the bring-up (the planner's worker
     # process; README); the default leaves room for a machine loaded many times over.
-    d.add_argument("--plan-timeout", type=_seconds, default=900.0, metavar="S",
+    d.add_argument("--plan-timeout", type=positive_number, default=900.0, metavar="S",
                    help="longest wait for one plan, s (default: %(default)s)")
     d.set_defaults(func=run_demo)
 

@@ -33,6 +33,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from dynmanip_core.checks import is_int, is_real
 from dynmanip_core.config import load_library
 from dynmanip_core.execution import (CommandSchedule, SettleDetector, TrackingStats,
                                      brake_profile, check_limits, check_start, object_load,
@@ -57,12 +58,18 @@ STAMP_WINDOW = 5.0  # s: a measurement stamped further from the clock is not the
 
 def _finite(v) -> bool:
     """A finite number (not a bool) that a float holds."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
+    if not is_real(v):
         return False
     try:
         return math.isfinite(float(v))
     except OverflowError:  # an int beyond any float
         return False
+
+
+def _check_stamp(stamp):
+    """ValueError unless a JSON message's ``stamp`` is a positive integer (ns)."""
+    if not (is_int(stamp) and stamp > 0):
+        raise ValueError(f"stamp {cv.brief(stamp)} is not a positive integer (ns)")
 
 
 def _json_object(data: str) -> dict:
@@ -193,8 +200,7 @@ class ExecutorNode(Node):
         try:
             info = _json_object(msg.data)
             stamp = info.get("stamp")
-            if not (isinstance(stamp, int) and not isinstance(stamp, bool) and stamp > 0):
-                raise ValueError(f"stamp {cv.brief(stamp)} is not a positive integer (ns)")
+            _check_stamp(stamp)
             goal = info.get("goal_pose")
             if goal is not None and not (isinstance(goal, list) and len(goal) == 3
                                          and all(_finite(v) for v in goal)):
@@ -283,10 +289,8 @@ class ExecutorNode(Node):
             for key in ("mode", "surface"):
                 if not isinstance(c.get(key, ""), str):
                     raise ValueError(f"{key} {cv.brief(c[key])} is not a string")
-            stamp = c.get("stamp")
-            if stamp is not None and not (isinstance(stamp, int)
-                                          and not isinstance(stamp, bool) and stamp > 0):
-                raise ValueError(f"stamp {cv.brief(stamp)} is not a positive integer (ns)")
+            if c.get("stamp") is not None:
+                _check_stamp(c["stamp"])
         except ValueError as exc:
             self._ignore("/object/contact", exc)
             return

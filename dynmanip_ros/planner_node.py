@@ -105,6 +105,19 @@ def override_specs(library, task) -> list:
     return widened
 
 
+def overrides_from(entries, values: dict) -> dict:
+    """{field path: value} of the task-override parameters whose value in ``values``
+    (parameter name -> value; absent: the config's) differs from the config's; ``entries``
+    (parameter name, field path, config value), as :func:`override_specs` gives them.  A
+    ``mu_fixed`` of 0 means mu is free (None)."""
+    out = {}
+    for pname, path, default in entries:
+        value = values.get(pname, default)
+        if value != default:
+            out[path] = None if (path == "mu_fixed" and value == 0.0) else value
+    return out
+
+
 def plan_dir_problem(value: str):
     """Why ``value`` cannot be the folder plans are saved in (it, or the nearest folder above
     it that exists, must be a writable folder), or None.  Empty: plans are not saved."""
@@ -162,15 +175,11 @@ class PlannerNode(Node):
     # ------------------------------------------------------------------ overrides
     def _overrides(self, name, changed=None) -> dict:
         """The task's overrides: parameters whose value differs from the config's."""
-        out = {}
-        for pname, (task, path, default) in self.overridable.items():
-            if task != name:
-                continue
-            value = changed[1] if changed and changed[0] == pname else self.p.values.get(
-                pname, default)
-            if value != default:
-                out[path] = None if (path == "mu_fixed" and value == 0.0) else value
-        return out
+        values = dict(self.p.values)
+        if changed:
+            values[changed[0]] = changed[1]
+        return overrides_from([(p, path, default) for p, (task, path, default)
+                               in self.overridable.items() if task == name], values)
 
     def _check_param(self, name, value):
         if name == "plan_dir":
@@ -179,13 +188,12 @@ class PlannerNode(Node):
         if name not in self.overridable or name not in self.p.values:
             return None
         task_name = self.overridable[name][0]
-        from dynmanip_core.planner import apply_overrides
-        from dynmanip_core.problem import ManipulationProblem
+        from dynmanip_core.planner import apply_overrides, check_task_setup
         try:
             task = apply_overrides(self.library.tasks[task_name],
                                    self._overrides(task_name, (name, value)))
             # the task's geometry as the planner will set it up (contact spans, roll range)
-            ManipulationProblem(self.library.arm, self.library.objects[task.object], task)
+            check_task_setup(self.library, task)
         except (ValueError, KeyError, TypeError) as exc:
             msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
             return f"{name}: {msg}"
