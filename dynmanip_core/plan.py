@@ -99,6 +99,21 @@ def _check_times(record: str, t: np.ndarray, at_least: int):
                          f"t[{k}] = {float(t[k])!r}")
 
 
+def _check_record(record, label: str, fields, labels: str, what: str, at_least: int):
+    """A trajectory record's fields made the float arrays it keeps and checked: each a 1-D
+    sequence of finite numbers, all of one length (``fields[0]`` is t), ``labels`` a list of
+    strings as long, t strictly increasing with at least ``at_least`` samples."""
+    for name in fields:
+        setattr(record, name, _float_array(label, name, getattr(record, name)))
+    n = len(record.t)
+    for k in fields[1:]:
+        if len(getattr(record, k)) != n:
+            raise ValueError(f"{label} fields must all have the same length: {k} has "
+                             f"{len(getattr(record, k))} samples, t has {n}")
+    _check_labels(label, labels, getattr(record, labels), n, what)
+    _check_times(label, record.t, at_least)
+
+
 @dataclass
 class ArmTrajectory:
     """Arm motion sampled on a fine, increasing time grid (s, rad, rad/s, rad/s^2, N m)."""
@@ -114,15 +129,7 @@ class ArmTrajectory:
         """Every field a 1-D sequence of finite numbers, all of one length, ``phase`` a list
         of strings as long; t strictly increasing, at least 2 samples.  TypeError or
         ValueError naming the field otherwise."""
-        for name in ARM_FIELDS:
-            setattr(self, name, _float_array("arm trajectory", name, getattr(self, name)))
-        n = len(self.t)
-        for k in ARM_FIELDS[1:]:
-            if len(getattr(self, k)) != n:
-                raise ValueError(f"arm trajectory fields must all have the same length: {k} "
-                                 f"has {len(getattr(self, k))} samples, t has {n}")
-        _check_labels("arm trajectory", "phase", self.phase, n, "phase names")
-        _check_times("arm trajectory", self.t, 2)
+        _check_record(self, "arm trajectory", ARM_FIELDS, "phase", "phase names", 2)
 
     @property
     def duration(self) -> float:
@@ -206,15 +213,7 @@ class ObjectTrajectory:
         """Every field a 1-D sequence of finite numbers, all of one length, ``mode`` a list of
         strings as long; t strictly increasing, at least 1 sample.  TypeError or ValueError
         naming the field otherwise."""
-        for name in OBJECT_FIELDS:
-            setattr(self, name, _float_array("object trajectory", name, getattr(self, name)))
-        n = len(self.t)
-        for k in OBJECT_FIELDS[1:]:
-            if len(getattr(self, k)) != n:
-                raise ValueError(f"object trajectory fields must all have the same length: "
-                                 f"{k} has {len(getattr(self, k))} samples, t has {n}")
-        _check_labels("object trajectory", "mode", self.mode, n, "contact modes")
-        _check_times("object trajectory", self.t, 1)
+        _check_record(self, "object trajectory", OBJECT_FIELDS, "mode", "contact modes", 1)
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k).tolist() for k in OBJECT_FIELDS}
