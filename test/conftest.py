@@ -7,10 +7,19 @@ Runs before any test module is imported, hence before anything imports rclpy:
   do not see each other's nodes; ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` keeps discovery
   on this host.  Subprocesses started by tests inherit both.
 - the ``slow`` marker is registered (deselect with ``-m "not slow"``).
+- before each ROS test module (``test_ros_*``), the heap the earlier tests left is
+  collected and frozen (``gc.freeze``): those modules run the nodes in this process, and a
+  full garbage collection over it (133 ms after half the suite, and growing with it) stops
+  the drive's servo loop with everything else. The drive logged stalls of 0.5 to 0.7 s in
+  3 of about 15 full runs; one made the tracking watchdog stop a run that a test was about
+  to pre-empt. Whether every stall was a collection is not shown.
 
 The default per-test timeout (pytest-timeout) is set in pytest.ini.
 """
+import gc
 import os
+
+import pytest
 
 ROS_DOMAIN_ID = 1 + os.getpid() % 101
 os.environ["ROS_DOMAIN_ID"] = str(ROS_DOMAIN_ID)
@@ -25,3 +34,12 @@ def pytest_configure(config):
 def pytest_report_header(config):
     return (f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} "
             f"ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _frozen_heap(request):
+    """Collect and freeze the heap before a ROS test module (see the module docstring)."""
+    if request.module.__name__.startswith("test_ros_"):
+        gc.collect()
+        gc.freeze()
+    yield
