@@ -293,12 +293,14 @@ _TOUCH = 1e-9  # m: a vertex this close to a surface line touches it
 
 @dataclass(frozen=True)
 class Event:
-    """A change of contact mode at time ``t`` (s), with the physical reason ``why``."""
+    """A change of contact mode at time ``t`` (s), with the physical reason ``why``, into
+    contact with ``surface`` (its name; None in flight or where not known)."""
 
     t: float
     from_mode: str
     to_mode: str
     why: str
+    surface: Optional[str] = None
 
     def __str__(self) -> str:
         return f"t={self.t:.6f} s  {self.from_mode} -> {self.to_mode}: {self.why}"
@@ -655,8 +657,8 @@ class ObjectSimulator:
         return Contact(c.surf.name, c.s, vertex=c.vertex, psi=c.psi)
 
     # ------------------------------------------------------------------ mode switching
-    def _event(self, to_mode, why):
-        ev = Event(self.t, self.mode, to_mode, why)
+    def _event(self, to_mode, why, surface=None):
+        ev = Event(self.t, self.mode, to_mode, why, surface)
         self.events.append(ev)
         self._step_events.append(ev)
         if len(self._step_events) > self.opts["max_events_per_step"]:
@@ -669,7 +671,7 @@ class ObjectSimulator:
         """Switch to contact ``c`` in ``mode``, keeping the world angle continuous."""
         th, dth, _ = self._arm
         phi_now = self._world()[2]
-        self._event(mode, why)
+        self._event(mode, why, c.surf.name)
         self.mode, self.surface, self._c = mode, c.surf.name, c
         self._flight = self._landed = None
         self._mask = set()
@@ -689,7 +691,7 @@ class ObjectSimulator:
                                             for px, py in self._vertices_W(x, y, phi))
                              if 0.0 <= s <= surf.length])
         x, y = x - depth * surf.nx, y - depth * surf.ny
-        self._event("landed", why)
+        self._event("landed", why, surf.name)
         self.mode, self.surface, self._c, self._flight = "landed", surf.name, None, None
         self._landed = (x, y, phi)
 

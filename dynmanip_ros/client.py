@@ -15,17 +15,14 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from . import conversions as cv
+from .qos import COMMAND_QOS, CONTACT_QOS, LATCHED
 
-LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     reliability=ReliabilityPolicy.RELIABLE)
-COMMAND_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class SuiteClient:
@@ -47,7 +44,7 @@ class SuiteClient:
         n.create_subscription(JointState, "/joint_states", self._joint_state, 100)
         n.create_subscription(Odometry, "/object/odom", self._odom, 100)
         n.create_subscription(String, "/executor/result", self._result, LATCHED)
-        n.create_subscription(String, "/object/contact", self._contact, LATCHED)
+        n.create_subscription(String, "/object/contact", self._contact, CONTACT_QOS)
         n.create_subscription(DiagnosticArray, "/diagnostics", self._diag, 100)
         n.create_subscription(JointTrajectory, "/planner/trajectory", self._trajectory, LATCHED)
         n.create_subscription(Path, "/planner/object_path", self._path, LATCHED)

@@ -27,7 +27,6 @@ import math
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -40,6 +39,7 @@ from dynmanip_core.execution import (CommandSchedule, SettleDetector, TrackingSt
                                      pose_error)
 
 from . import conversions as cv
+from .qos import COMMAND_QOS, CONTACT_QOS, LATCHED
 from .queues import take_pending
 from .params import EXECUTOR, ParamCache, declare_config_dir, load_node_defaults
 from .spin import spin_node
@@ -47,9 +47,6 @@ from .spin import spin_node
 RELEASE_WINDOW = 0.01  # s, see _judge
 TOUCHDOWN_WINDOW = 0.01  # s, see _judge
 
-LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     reliability=ReliabilityPolicy.RELIABLE)
-COMMAND_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 ACTIVE = ("running", "stopping", "settling")
 
 
@@ -146,7 +143,8 @@ class ExecutorNode(Node):
                                                         self.joint_state_callback, 50)
         self.odom_sub = self.create_subscription(Odometry, "/object/odom", self.odom_callback,
                                                  50)
-        self.create_subscription(String, "/object/contact", self.contact_callback, LATCHED)
+        self.create_subscription(String, "/object/contact", self.contact_callback,
+                                 CONTACT_QOS)
         self.create_service(Trigger, "/executor/execute", self.execute_callback)
         self.create_service(Trigger, "/executor/abort", self.abort_callback)
         self.stream_timer = self.create_timer(self.p["publish_period"], self.stream_callback)

@@ -27,7 +27,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -40,13 +39,11 @@ from dynmanip_core.motor import MotorState
 from dynmanip_core.simulator import ObjectSimulator
 
 from . import conversions as cv
+from .qos import COMMAND_QOS, CONTACT_QOS
 from .queues import take_pending
 from .params import NSK_DRIVER, ParamCache, declare_config_dir, load_node_defaults
 from .spin import spin_node
 
-LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     reliability=ReliabilityPolicy.RELIABLE)
-COMMAND_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def true_arm(arm, scale: dict):
@@ -128,10 +125,11 @@ class NskDriverNode(Node):
         self.next_state = self.t
         self.next_odom = self.t
         self.last_events = []
+        self.step_events = []  # the object's mode changes in the current servo step
 
         self.joint_pub = self.create_publisher(JointState, "/joint_states", 50)
         self.odom_pub = self.create_publisher(Odometry, "/object/odom", 50)
-        self.contact_pub = self.create_publisher(String, "/object/contact", LATCHED)
+        self.contact_pub = self.create_publisher(String, "/object/contact", CONTACT_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.command_sub = self.create_subscription(JointTrajectory, "/nsk_driver/command",
                                                     self.command_callback, COMMAND_QOS)
@@ -271,6 +269,7 @@ class NskDriverNode(Node):
         # (up to 1 ms late, which moves a release and what the object does after it).
         t0 = self.t
         t = t0 + self.dt
+        self.step_events = []
         if self.mode == "fault_brake":
             tb = t0 - self.brake_t0
             sp = self.brake.sample(tb)
@@ -319,6 +318,7 @@ class NskDriverNode(Node):
                 self.get_logger().error(self.sim_error)
                 events = []
             if events:
+                self.step_events.extend(events)
                 self.last_events = (self.last_events + list(events))[-10:]
 
     def _world_surfaces(self):
@@ -377,16 +377,22 @@ class NskDriverNode(Node):
                 state, self._stamp(t), self.p["frame_id"], self.p["object_frame_id"],
                 max(sp, 1e-4), max(sa, 1e-3), max(sp, 1e-4) * self.p["odom_rate"],
                 max(sa, 1e-3) * self.p["odom_rate"]))
+        # every change of this step, at its own time: a slip that ends within the step
+        # (a grazing slip, a bounce) is a failure the executor must hear of, which the
+        # step's final mode does not show
+        for ev in self.step_events:
+            key = (str(ev.to_mode), str(ev.surface))
+            if key != self.contact_key:
+                self._publish_contact(ev.t, key, str(ev.why))
         key = (str(self.sim.mode), str(self.sim.surface))
         if key != self.contact_key or t - self.last_contact_pub >= self.p["contact_period"]:
             self._publish_contact(t, key)
 
-    def _publish_contact(self, t, key):
+    def _publish_contact(self, t, key, why=None):
         self.contact_key = key
         self.last_contact_pub = t
-        why = ""
-        if self.last_events:
-            why = str(getattr(self.last_events[-1], "why", ""))
+        if why is None:
+            why = str(getattr(self.last_events[-1], "why", "")) if self.last_events else ""
         self.contact_pub.publish(cv.string_msg(
             {"mode": key[0], "surface": key[1], "t": t, "stamp": cv.stamp_ns(self._stamp(t)),
              "why": why}))

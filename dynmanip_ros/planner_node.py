@@ -36,7 +36,6 @@ from nav_msgs.msg import Path as PathMsg
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.task import Future
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -48,10 +47,9 @@ from dynmanip_core.plan_worker import PlanCancelledError, PlanWorker
 
 from . import conversions as cv
 from .params import PLANNER, ParamCache, ParamSpec, declare_config_dir, load_node_defaults
+from .qos import LATCHED
 from .spin import spin_node
 
-LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     reliability=ReliabilityPolicy.RELIABLE)
 
 
 class PlanCancelled(Exception):

@@ -8,6 +8,7 @@ import pytest
 from dynmanip_core.config import load_library
 from dynmanip_core.execution import CommandSchedule
 from dynmanip_core.plan import ArmTrajectory
+from dynmanip_core.simulator import Event
 from dynmanip_ros import conversions as cv
 from dynmanip_ros.bringup import Bringup
 from ros_support import Client
@@ -208,3 +209,42 @@ def test_an_object_simulation_that_fails_stays_stopped_until_a_reset(suite, libr
 def rclpy_duration(seconds):
     from rclpy.duration import Duration
     return Duration(nanoseconds=int(seconds * 1e9))
+
+
+def test_a_slip_within_one_servo_step_is_published(suite, library):
+    # A slip that starts and ends inside one 1 ms step leaves the step's final mode as it
+    # was; /object/contact carried only that mode, so the executor never heard of the slip
+    s, client = suite
+    ok, msg = client.call("/nsk_driver/reset/carry")
+    assert ok, msg
+    driver = s["nsk_driver"]
+    stream(client, swing(0.0, 2.0, 0.3))
+    assert client.wait_for(lambda: driver.sim_running, 5.0)
+    sim = driver.sim
+    real_step = sim.step
+    injected = []
+
+    def grazing_slip(h, *args, **kwargs):
+        events = real_step(h, *args, **kwargs)
+        if injected or sim.mode != "grasp":
+            return events
+        t0 = sim.t - h
+        slip = (Event(t0 + 0.3 * h, "grasp", "slip", "injected slip", sim.surface),
+                Event(t0 + 0.6 * h, "slip", "grasp", "injected stick", sim.surface))
+        injected.extend(slip)
+        return list(events) + list(slip)
+    with client.lock:
+        n0 = len(client.contacts)
+    sim.step = grazing_slip
+    assert client.wait_for(lambda: injected, 5.0)
+
+    def heard():  # wait_for holds client.lock
+        return [c for c in client.contacts[n0:] if c.get("why") == "injected slip"]
+    assert client.wait_for(heard, 5.0), "the slip inside one step was not published"
+    (c,) = client.wait_for(heard)
+    assert c["mode"] == "slip" and c["t"] == pytest.approx(injected[0].t)
+    with client.lock:
+        after = client.contacts[client.contacts.index(c) + 1:]
+    assert after and after[0]["mode"] == "grasp"  # and the stick that ended it
+    sim.step = real_step
+

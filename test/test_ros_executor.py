@@ -1,6 +1,7 @@
 """Executor and simulated driver together, with hand-built plans published on
 /planner/trajectory (the executor's only plan input): execution with feed-forward, refusals,
 abort with a safe stop, pre-emption, and the tracking watchdog.  No planner needed."""
+import json
 import time
 
 import numpy as np
@@ -12,6 +13,7 @@ from std_msgs.msg import String
 from dynmanip_core.config import load_library
 from dynmanip_ros import conversions as cv
 from dynmanip_ros.bringup import Bringup
+from dynmanip_ros.qos import CONTACT_QOS
 from ros_support import STALL_TOLERANT, Client, grasp_plan
 
 pytestmark = pytest.mark.timeout(120)
@@ -349,3 +351,32 @@ def test_the_tracking_watchdog_aborts_and_reports(suite, library):
     ok, msg = client.call("/executor/execute")
     assert ok, msg
     assert client.wait_result(msg["run"], 10.0)["success"]
+
+
+def test_a_burst_of_contact_changes_reaches_a_late_callback(suite):
+    # /object/contact carries events (a grazing slip is a slip and a stick a millisecond
+    # apart): with a queue of one, an executor whose callback ran late kept only the last
+    s, client = suite
+    executor = s["executor"]
+    sub = next(x for x in executor.subscriptions if x.topic_name == "/object/contact")
+    heard, real = [], sub.callback
+
+    def late(msg):
+        heard.append(json.loads(msg.data).get("why"))
+        time.sleep(0.005)
+        real(msg)
+    now = dict(executor.contact or {})
+    pub = client.node.create_publisher(String, "/object/contact", CONTACT_QOS)
+    sub.callback = late
+    try:
+        assert client.wait_for(lambda: pub.get_subscription_count() >= 2, 5.0)
+        sent = [f"burst {k}" for k in range(40)]
+        for why in sent:
+            pub.publish(String(data=json.dumps({"mode": str(now.get("mode", "grasp")),
+                                                "surface": str(now.get("surface", "")),
+                                                "why": why})))
+        assert client.wait_for(lambda: sent[-1] in heard, 5.0)
+        assert sorted(w for w in heard if w in sent) == sorted(sent)
+    finally:
+        sub.callback = real
+        client.node.destroy_publisher(pub)

@@ -195,6 +195,8 @@ def test_generic_downward_swing_pivots_an_instant_before_flight():
     fly = first(res.events, "flight")
     assert fly is not None and abs(fly.t - t_star) < 1e-3
     assert res.mode[-1] == "flight"
+    # each event names the surface it enters contact with, none in flight
+    assert res.events[0].surface == contact.surface and fly.surface is None
 
 
 def swing_then_brake(A, T, brake=-60.0):
