@@ -20,6 +20,7 @@ latched /executor/result and to /diagnostics.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import math
@@ -46,6 +47,8 @@ from .spin import spin_node
 
 RELEASE_WINDOW = 0.01  # s, see _judge
 TOUCHDOWN_WINDOW = 0.01  # s, see _judge
+MAX_MODES = 200  # contact changes a run keeps (its result shows the last 20)
+MAX_SLIPS = 1000  # slips a run keeps for its verdict; more are counted, and never excused
 
 ACTIVE = ("running", "stopping", "settling")
 
@@ -94,7 +97,12 @@ class Run:
     stats: TrackingStats = dataclasses.field(default_factory=TrackingStats)
     sent: int = 0
     sent_late: int = 0
-    modes: list = dataclasses.field(default_factory=list)  # [t, mode, surface]
+    # the latest contact changes, [t, mode, surface] (a chattering contact sends one a
+    # millisecond for as long as it lasts), and every slip up to MAX_SLIPS, for the verdict
+    modes: collections.deque = dataclasses.field(
+        default_factory=lambda: collections.deque(maxlen=MAX_MODES))
+    slips: list = dataclasses.field(default_factory=list)
+    slips_dropped: int = 0
     stop_reason: str = ""
     settle: SettleDetector | None = None
     deadline: float = math.inf
@@ -301,6 +309,11 @@ class ExecutorNode(Node):
                 stamp = c.get("stamp")
                 t = (stamp - self.epoch_ns) * 1e-9 if stamp else self._now()
                 run.modes.append([round(t - run.t_start, 4)] + key)
+                if "slip" in key[0]:
+                    if len(run.slips) < MAX_SLIPS:
+                        run.slips.append(run.modes[-1])
+                    else:
+                        run.slips_dropped += 1
 
     # ------------------------------------------------------------------ services
     def execute_callback(self, request, response):
@@ -500,8 +513,10 @@ class ExecutorNode(Node):
         info = self.infos.get(run.plan_stamp, {})
         excused = ([(r, RELEASE_WINDOW) for r in info.get("releases", [])]
                    + [(t, TOUCHDOWN_WINDOW) for t in info.get("touchdowns", [])])
-        slipped = [m for m in run.modes if "slip" in str(m[1])
-                   and not any(abs(float(m[0]) - t) <= w for t, w in excused)]
+        slipped = [m for m in run.slips
+                   if not any(abs(float(m[0]) - t) <= w for t, w in excused)]
+        if run.slips_dropped and not slipped:  # too many slips to have kept: not excused
+            slipped = [run.slips[-1]]
         if ok_pos and ok_ang and settled and not slipped:
             self._finish(run, True, f"object at the goal: {dist * 100:.2f} cm, "
                                     f"{math.degrees(dang):+.2f} deg", dist, dang)
@@ -530,7 +545,7 @@ class ExecutorNode(Node):
                           "late_share": run.sent_late / sent},
             "object": {"final_pose": run.final_pose, "goal_pose": run.goal,
                        "position_error": dist, "angle_error": dang},
-            "contact_modes": run.modes[-20:],
+            "contact_modes": list(run.modes)[-20:],
             "feedforward": run.feedforward,
         }
         self.last_result = result

@@ -380,3 +380,29 @@ def test_a_burst_of_contact_changes_reaches_a_late_callback(suite):
     finally:
         sub.callback = real
         client.node.destroy_publisher(pub)
+
+
+def test_a_chattering_contact_is_kept_bounded_and_its_slip_still_fails_the_run(suite):
+    # one change a millisecond for a minute was a list of 60 000 entries a run kept whole
+    from dynmanip_ros.executor_node import MAX_MODES, Run
+    s, client = suite
+    executor = s["executor"]
+    saved = (executor.run, executor.last_result)
+    assert saved[0] is None
+    run = Run(id=10 ** 6, task="chatter", plan_stamp=-1, t_start=executor._now(),
+              t_plan_end=0.0, goal=[0.0, 0.0, 0.0], state="done")  # no timer judges it
+    executor.run = run
+    try:
+        for k in range(5 * MAX_MODES):
+            mode = "slip" if k == 7 else ("grasp", "roll")[k % 2]
+            executor.contact_callback(String(data=json.dumps({"mode": mode,
+                                                               "surface": "top"})))
+    finally:
+        executor.run = None
+    assert len(run.modes) == MAX_MODES and [m[1] for m in run.slips] == ["slip"]
+    run.final_pose = [0.0, 0.0, 0.0]
+    executor._judge(run, settled=True)  # at the goal, but it slipped long before the end
+    result = client.wait_result(run.id, 5.0)
+    executor.last_result = saved[1]
+    assert result is not None and not result["success"]
+    assert "slipped" in result["reason"] and len(result["contact_modes"]) == 20
