@@ -8,6 +8,8 @@ functions and never reads the solver's success flag.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .bspline import UniformCubicBSpline
@@ -157,8 +159,12 @@ def recheck(problem, z, density: int = 4) -> dict:
     need_mu = 0.0
 
     def add(name, viol, unit):
-        checks.append({"constraint": name, "violation": float(max(viol, 0.0)), "unit": unit,
-                       "tolerance": TOLERANCES[unit]})
+        # a value that is not a number (a NaN design variable, an overflow) meets no
+        # constraint: violated without bound, so that it is named among the violations
+        viol = float(viol)
+        checks.append({"constraint": name,
+                       "violation": max(viol, 0.0) if viol == viol else math.inf,
+                       "unit": unit, "tolerance": TOLERANCES[unit]})
 
     def arm_state(t):
         return spline.evaluate(knots, T, t)

@@ -633,6 +633,21 @@ def test_end_angle_moved_is_rejected_by_recheck(carry_plan):
     assert result["violations"][0]["violation"] == pytest.approx(0.01, rel=1e-6)
 
 
+@pytest.mark.parametrize("task", ["carry", "throw", "rolling_throw"])
+def test_recheck_names_what_a_nan_design_vector_violates(task):
+    # NaN compares false both ways: max(nan, 0) kept NaN, which is no violation above the
+    # tolerance, so such a point was infeasible with an empty list of violations
+    problem = build(task)
+    z = np.array(design_points(problem)[0], dtype=float)
+    z[1] = np.nan
+    with np.errstate(all="ignore"):
+        result = recheck(problem, z)
+    assert not result["feasible"] and result["violations"]
+    assert "initial_state.theta" in violated(result)
+    assert all(v["violation"] > v["tolerance"] for v in result["violations"])
+    assert result["worst"][0]["violation"] == float("inf")
+
+
 @pytest.mark.parametrize("phase", ["flight", "hold"])
 def test_altered_flight_or_hold_trajectory_is_rejected(throw_plan, phase):
     # after the contact phases the arm follows the catch (bang-bang) and then rests: those
