@@ -119,6 +119,7 @@ Example:
 from __future__ import annotations
 
 import math
+import types
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -426,7 +427,8 @@ class ObjectSimulator:
 
     def __init__(self, arm, obj, mu_true, contact, theta0, dtheta0, t0=0.0,
                  world_surfaces=(), max_substep=1e-4, *, ds0=0.0, dpsi0=0.0, **options):
-        self.opts = _check_options(max_substep, options)
+        # read-only: the options were checked together, once (event_tol < max_substep)
+        self.opts = types.MappingProxyType(_check_options(max_substep, options))
         mu = _real("mu_true", mu_true, "the true friction coefficient")
         if not (math.isfinite(mu) and mu > 0):
             raise ValueError(f"mu_true must be a positive finite number (the true friction "

@@ -128,6 +128,15 @@ def test_every_option_value_is_type_checked_at_construction(name, value):
         sim(**{name: value})
 
 
+def test_the_options_cannot_be_changed_past_their_checks():
+    # they are checked together at construction (event_tol below max_substep); a later
+    # assignment bypassed the checks (event_tol 0 hangs an event's bisection, see below)
+    s = sim()
+    with pytest.raises(TypeError):
+        s.opts["event_tol"] = 0.0
+    assert s.opts["event_tol"] > 0
+
+
 @HANG
 def test_option_checks_in_simulate_fail_before_stepping():
     """event_tol 0 used to hang the first bisection; NaN or 1.0 silently located every event
