@@ -22,12 +22,16 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import json
 import math
+import queue
+import threading
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -143,9 +147,23 @@ class ExecutorNode(Node):
                                                  COMMAND_QOS)
         self.result_pub = self.create_publisher(String, "/executor/result", LATCHED)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointTrajectory, "/planner/trajectory",
-                                 self.trajectory_callback, LATCHED)
-        self.create_subscription(Path, "/planner/object_path", self.path_callback, LATCHED)
+        # A plan's trajectory and path arrive serialized and are read on a thread of their
+        # own: rclpy builds a Python object per point as it takes a message (80 ms each for
+        # the demo's 4454 points), and on this node's spin thread, which the driver shares
+        # in a bring-up (bringup.SPIN_GROUPS), a new demo plan held the servo loop back by
+        # 0.38 to 0.48 s, near its max_catch_up (0.5 s) beyond which it skips ahead.  What
+        # they decode to is applied on the spin thread (_apply_intake).
+        self._raw_plans = queue.SimpleQueue()  # (topic, decode, message type, bytes)
+        self._intake = queue.SimpleQueue()  # decoded, to apply on the spin thread
+        for topic, decode, msg_type in (
+                ("/planner/trajectory", "_decode_trajectory", JointTrajectory),
+                ("/planner/object_path", "_decode_path", Path)):
+            self.create_subscription(
+                msg_type, topic, lambda data, t=topic, d=decode, m=msg_type:
+                self._raw_plans.put((t, d, m, data)), LATCHED, raw=True)
+        self._decoder = threading.Thread(target=self._decode_loop, daemon=True,
+                                         name="executor-plan-decoder")
+        self._decoder.start()
         self.create_subscription(String, "/planner/plan_info", self.plan_info_callback, LATCHED)
         self.joint_state_sub = self.create_subscription(JointState, "/joint_states",
                                                         self.joint_state_callback, 50)
@@ -174,33 +192,79 @@ class ExecutorNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def trajectory_callback(self, msg):
+        """A /planner/trajectory message, decoded and applied at once."""
+        self._decode_trajectory(msg)()
+
+    def path_callback(self, msg):
+        """A /planner/object_path message, decoded and applied at once."""
+        self._decode_path(msg)()
+
+    def _decode_trajectory(self, msg):
+        """What a trajectory message means, as a function that applies it to the node."""
         try:
             traj = cv.joint_trajectory_to_arm(msg, self.joint)
         except ValueError as exc:
-            # the latest message is the plan to run: the one before it is not run instead
-            # (a run in progress keeps its own trajectory)
-            self.rejected_plans += 1
-            self.plan = None
-            self.plan_error = f"rejected plan on /planner/trajectory: {exc}"
-            self.get_logger().error(self.plan_error)
-            self.diagnostics_callback()
-            return
-        self.plan = {"traj": traj, "stamp": cv.stamp_ns(msg.header.stamp)}
+            return functools.partial(self._reject_plan, exc)
+        return functools.partial(self._set_plan, traj, cv.stamp_ns(msg.header.stamp))
+
+    def _set_plan(self, traj, stamp):
+        self.plan = {"traj": traj, "stamp": stamp}
         self.plan_error = ""
         self.diagnostics_callback()
 
-    def path_callback(self, msg):
-        if msg.poses:
-            try:
-                if msg.header.frame_id != self.p["frame_id"]:
-                    raise ValueError(f"frame_id {cv.brief(msg.header.frame_id)} is not "
-                                     f"{self.p['frame_id']!r}")
-                cv.check_time_field(msg.header.stamp, "header.stamp")
-                samples = cv.path_to_samples(msg)
-            except ValueError as exc:
-                self._ignore("/planner/object_path", exc)
+    def _reject_plan(self, why):
+        # the latest message is the plan to run: the one before it is not run instead (a
+        # run in progress keeps its own trajectory)
+        self.rejected_plans += 1
+        self.plan = None
+        self.plan_error = f"rejected plan on /planner/trajectory: {why}"
+        self.get_logger().error(self.plan_error)
+        self.diagnostics_callback()
+
+    def _decode_path(self, msg):
+        """What a path message means, as a function that applies it to the node."""
+        if not msg.poses:
+            return lambda: None
+        try:
+            if msg.header.frame_id != self.p["frame_id"]:
+                raise ValueError(f"frame_id {cv.brief(msg.header.frame_id)} is not "
+                                 f"{self.p['frame_id']!r}")
+            cv.check_time_field(msg.header.stamp, "header.stamp")
+            samples = cv.path_to_samples(msg)
+        except ValueError as exc:
+            return functools.partial(self._ignore, "/planner/object_path", exc)
+        return functools.partial(self._keep, self.paths, cv.stamp_ns(msg.header.stamp),
+                                 samples)
+
+    def _decode_loop(self):
+        """The decoder thread: serialized plan messages in, what they mean out, in order."""
+        while True:
+            item = self._raw_plans.get()
+            if item is None:
                 return
-            self._keep(self.paths, cv.stamp_ns(msg.header.stamp), samples)
+            topic, decode, msg_type, data = item
+            try:
+                apply = getattr(self, decode)(deserialize_message(data, msg_type))
+            except Exception as exc:  # unreadable: refused as a malformed message is
+                why = f"cannot be read as {msg_type.__name__}: {type(exc).__name__}: {exc}"
+                apply = (functools.partial(self._reject_plan, why)
+                         if decode == "_decode_trajectory"
+                         else functools.partial(self._ignore, topic, why))
+            self._intake.put(apply)
+
+    def _apply_intake(self):
+        """Apply, on the spin thread, the plan messages the decoder thread has read."""
+        while True:
+            try:
+                apply = self._intake.get_nowait()
+            except queue.Empty:
+                return
+            apply()
+
+    def destroy_node(self):
+        self._raw_plans.put(None)
+        self._decoder.join(timeout=2.0)
+        return super().destroy_node()
 
     def plan_info_callback(self, msg):
         try:
@@ -317,6 +381,7 @@ class ExecutorNode(Node):
 
     # ------------------------------------------------------------------ services
     def execute_callback(self, request, response):
+        self._apply_intake()
         self._take_measurements()
         now = self._now()
         refusal = self._why_not_execute(now)
@@ -454,6 +519,7 @@ class ExecutorNode(Node):
         take_pending(self.odom_sub, self.odom_callback)
 
     def stream_callback(self):
+        self._apply_intake()
         self._take_measurements()
         now = self._now()
         if self.schedule is not None and self.next_t is not None:

@@ -2,6 +2,7 @@
 /planner/trajectory (the executor's only plan input): execution with feed-forward, refusals,
 abort with a safe stop, pre-emption, and the tracking watchdog.  No planner needed."""
 import json
+import threading
 import time
 
 import numpy as np
@@ -406,3 +407,28 @@ def test_a_chattering_contact_is_kept_bounded_and_its_slip_still_fails_the_run(s
     executor.last_result = saved[1]
     assert result is not None and not result["success"]
     assert "slipped" in result["reason"] and len(result["contact_modes"]) == 20
+
+
+def test_plans_are_read_off_the_thread_the_driver_shares(suite, library):
+    # rclpy builds a Python object per trajectory point as it takes a message: on the spin
+    # thread the executor shares with the driver, a demo-sized plan held the servo loop
+    # back by 0.4 to 0.5 s.  The plan still takes effect, on the spin thread.
+    s, client = suite
+    executor = s["executor"]
+    where = {}
+    real = executor._decode_trajectory, executor._set_plan
+
+    def decode(msg):
+        where["decoded"] = threading.current_thread().name
+        return real[0](msg)
+
+    def apply(*args):
+        where["applied"] = threading.current_thread().name
+        return real[1](*args)
+    executor._decode_trajectory, executor._set_plan = decode, apply
+    try:
+        load(client, grasp_plan(library, waypoints=((0.0, 0.0), (4.0, 0.3))))
+    finally:
+        del executor._decode_trajectory, executor._set_plan
+    assert where["decoded"] == "executor-plan-decoder"
+    assert where["applied"] not in ("executor-plan-decoder", threading.current_thread().name)
