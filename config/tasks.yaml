@@ -239,10 +239,19 @@ tasks:
   # on the basin the 2-round solve found).  (Rates 1.0, 1.2 and 2.0 rad/s, ramps 0.3 and
   # 0.35 s, and either row alone found no plan in 8 starts.)
   # assumption (planner option, bench/RESULTS.md "Planner robustness"): 4 rounds of
-  # restoration and SLSQP per start, not 2.  Near its feasible set this roll's rows conflict at
-  # about 2e-3 and each round gains a little: with 2 rounds, 2 of 10 runs with the starts'
-  # last bits perturbed found a plan (1 start of 8 each); with 4, 10 of 10 (mu 1.681).
-  # 13 and 15 knots found plans as often, at mu 1.58 to 1.98.
+  # restoration and SLSQP per start, not 2 (with 2, and the margin below as by default, 2 of
+  # 10 runs with the starts' last bits perturbed found a plan; with 4, 10 of 10).
+  # assumption (planner options, docs/design-notes.md "The tip margin at a handover"): the
+  # lifting end's tip margin falls to 0 over the last 3 sample intervals of g1
+  # (handover_ramp 3), not at its last sample alone, and the roll takes 8 RK4 steps per
+  # sample interval, not 4.  With the margin's whole 0.03 m g at the sample before the onset,
+  # the exact onset (0 there, one interval later) was out of reach: every start's NLP stalled
+  # 1.7e-3 infeasible through all 4 rounds (2.4 to 3.0 s a plan, mu 1.681).  With the ramp
+  # the NLP is met to 1e-7; the finer roll keeps the rolls it then finds within the
+  # re-check's 2 mrad (at 4 steps they ended 2.7 to 6.5 mrad off).  mu 1.629, 1.2 s a plan,
+  # 10 of 10 perturbed runs (mu 1.547 to 1.629); ramp 3 at 4 steps 5 of 10, ramp 4 at 8
+  # steps 7 of 10, ramp 3 at 8 steps with 2 rounds 7 of 10.  13 and 15 knots found plans
+  # (before the ramp) at mu 1.58 to 1.98.
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block
@@ -257,7 +266,7 @@ tasks:
       contact: {surface: top, s: 0.85, edge: 0}
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25,
-              restore_rounds: 4}
+              restore_rounds: 4, handover_ramp: 3, roll_substeps: 8}
     limits:
       theta_end: [-0.3, 0.3]
       durations:

@@ -79,6 +79,9 @@ PLANNER_DEFAULTS = {
     #                        landing instant alone, hence a wide margin)
     "roll_exact_onset": False,  # a roll begins exactly as the lifting end's normal force
     #                              reaches zero (an equality at the last sample of g1)
+    "handover_ramp": 1,  # sample intervals over which tip_margin falls to 0 at a handover
+    #                      between a grasp and a roll (1: all of it at the handover's sample
+    #                      alone); docs/design-notes.md, "The tip margin at a handover"
     "roll_min_rate": 0.0,  # rad/s (0: off): a roll turns at least this fast relative to the
     #                       arm once it is roll_rate_ramp into the roll, so it crosses its
     #                       tipping point (CM over the pivot) decisively rather than hanging
@@ -145,6 +148,7 @@ PLANNER_RANGES = {
     # the landing keeps the energy below (1 - tip_on_margin) of the barrier: 1 allows none
     "tip_on_margin": ("real", 0.0, 1.0, False, True),
     "roll_exact_onset": ("bool",),
+    "handover_ramp": ("int", 1),
     "roll_min_rate": ("real", 0.0, np.inf, False, True),  # rad/s, 0: off
     "roll_rate_ramp": ("real", 0.0, np.inf, True, True),  # s, divides the time into the roll
     "maxiter": ("int", 1),
@@ -982,10 +986,13 @@ class ManipulationProblem:
         margins = np.zeros((6 + n_obs, self.p))
         margins[2:4] = self.opts["cone_margin"]
         margins[0:2] = self.opts["tip_margin"]
+        # falling linearly to 0 over the last handover_ramp intervals (a force that goes to
+        # 0 by design needs no margin against a dip between samples where it falls)
+        ramp = np.minimum(np.arange(self.p) / int(self.opts["handover_ramp"]), 1.0)
         if key == "g1" and "roll" in self.contact_phases:
-            margins[0:2, -1] = 0.0
+            margins[0:2] *= ramp[::-1]
         if key == "g2":
-            margins[0:2, 0] = 0.0
+            margins[0:2] *= ramp
         block = self._add(Block(f"grasp[{key}]", "ineq", (6 + n_obs) * self.p,
                                 "m g (cone: f1n, f2n, mu Fn -+ Ft); peak torque", key), fun)
         if key == "g1" and "roll" in self.contact_phases and self.opts["roll_exact_onset"]:

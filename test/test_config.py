@@ -14,6 +14,7 @@ import yaml
 from dynmanip_core import config, resources
 from dynmanip_core.config import ConfigError, load_library
 from dynmanip_core.model import CatchGoal, Carry, Library, Obstacle, StateGoal, Task
+from dynmanip_core.problem import PLANNER_RANGES
 
 REPO_CONFIG = Path(__file__).resolve().parent.parent / "config"
 STEMS = ("arm", "objects", "tasks", "world")
@@ -137,9 +138,8 @@ def test_carry_task(library):
     assert 0.0 <= task.contact.s and task.contact.s + edge <= library.arm.surface("top").length
 
 
-INTEGER_KEYS = {"knots", "samples", "edge", "vertex", "to_edge", "restore_rounds",
-                "restore_stall_iterations", "stall_iterations",
-                "restore_max_nfev"}
+INTEGER_KEYS = {"knots", "samples", "edge", "vertex", "to_edge"} | {
+    name for name, spec in PLANNER_RANGES.items() if spec[0] == "int"}  # planner options
 
 
 def _numbers(node, path=""):

@@ -286,11 +286,38 @@ def test_recheck_tip_on_agrees_with_the_planner_row(task):
 ROLL_ROWS = {"roll_exact_onset": True, "roll_min_rate": 1.5, "roll_rate_ramp": 0.25}
 
 
+def _grasp_values(problem, key, z):
+    fun = problem._block_funs[[b.name for b in problem.blocks].index(f"grasp[{key}]")]
+    vals, _ = fun(problem.iterate(z))
+    return vals.reshape(-1, problem.p)
+
+
+@pytest.mark.parametrize("ramp", [1, 2, 3, 5])
+def test_the_tip_margin_falls_linearly_to_zero_at_a_handover(ramp):
+    # the end normal force rows f/(m g) - margin of g1 before the roll and g2 after it:
+    # the margin falls from tip_margin to 0 over the last (first) `ramp` intervals; the
+    # other rows and the phases' other samples keep their margins
+    task = LIB.tasks["roll"]
+    base = ManipulationProblem(LIB.arm, LIB.objects[task.object], task).add_defaults()
+    ramped = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
+                                 {"handover_ramp": ramp}).add_defaults()
+    z = design_points(base)[1]
+    m, p = base.opts["tip_margin"], base.p
+    for key, to_handover in (("g1", np.arange(p)[::-1]), ("g2", np.arange(p))):
+        gained = _grasp_values(ramped, key, z) - _grasp_values(base, key, z)
+        # by default the margin is m everywhere but at the handover sample itself (0)
+        want = m * (1.0 - np.minimum(to_handover / ramp, 1.0)) * (to_handover > 0)
+        np.testing.assert_allclose(gained[0], want, atol=1e-15)
+        np.testing.assert_allclose(gained[1], want, atol=1e-15)
+        assert not np.any(gained[2:])
+
+
 def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 4 rounds per
     # start), the paper's rolling throw for the exact onset alone (beside its restorations'
     # 200 evaluations and its stall window); the other paper tasks for neither
-    assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 4}
+    assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 4,
+                                                    "handover_ramp": 3, "roll_substeps": 8}
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
     assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True,
