@@ -155,12 +155,14 @@ class ExecutorNode(Node):
         # they decode to is applied on the spin thread (_apply_intake).
         self._raw_plans = queue.SimpleQueue()  # (topic, decode, message type, bytes)
         self._intake = queue.SimpleQueue()  # decoded, to apply on the spin thread
+        self._decoding = threading.Condition()  # guards _undecoded: taken, not yet decoded
+        self._undecoded = 0
         for topic, decode, msg_type in (
                 ("/planner/trajectory", "_decode_trajectory", JointTrajectory),
                 ("/planner/object_path", "_decode_path", Path)):
             self.create_subscription(
-                msg_type, topic, lambda data, t=topic, d=decode, m=msg_type:
-                self._raw_plans.put((t, d, m, data)), LATCHED, raw=True)
+                msg_type, topic, functools.partial(self._take_raw, topic, decode, msg_type),
+                LATCHED, raw=True)
         self._decoder = threading.Thread(target=self._decode_loop, daemon=True,
                                          name="executor-plan-decoder")
         self._decoder.start()
@@ -236,6 +238,11 @@ class ExecutorNode(Node):
         return functools.partial(self._keep, self.paths, cv.stamp_ns(msg.header.stamp),
                                  samples)
 
+    def _take_raw(self, topic, decode, msg_type, data):
+        with self._decoding:
+            self._undecoded += 1
+        self._raw_plans.put((topic, decode, msg_type, data))
+
     def _decode_loop(self):
         """The decoder thread: serialized plan messages in, what they mean out, in order."""
         while True:
@@ -251,6 +258,15 @@ class ExecutorNode(Node):
                          if decode == "_decode_trajectory"
                          else functools.partial(self._ignore, topic, why))
             self._intake.put(apply)
+            with self._decoding:
+                self._undecoded -= 1
+                self._decoding.notify_all()
+
+    def _await_decoded(self, timeout=2.0):
+        """Wait until every plan message taken so far is decoded (an execute request that
+        follows a new plan runs that plan, as when the spin thread read plans itself)."""
+        with self._decoding:
+            self._decoding.wait_for(lambda: self._undecoded == 0, timeout)
 
     def _apply_intake(self):
         """Apply, on the spin thread, the plan messages the decoder thread has read."""
@@ -381,6 +397,7 @@ class ExecutorNode(Node):
 
     # ------------------------------------------------------------------ services
     def execute_callback(self, request, response):
+        self._await_decoded()
         self._apply_intake()
         self._take_measurements()
         now = self._now()

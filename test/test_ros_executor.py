@@ -432,3 +432,27 @@ def test_plans_are_read_off_the_thread_the_driver_shares(suite, library):
         del executor._decode_trajectory, executor._set_plan
     assert where["decoded"] == "executor-plan-decoder"
     assert where["applied"] not in ("executor-plan-decoder", threading.current_thread().name)
+
+
+def test_an_execute_right_after_a_new_plan_runs_that_plan(suite, library):
+    # the plan is decoded off the spin thread: an execute request taken while it still is
+    # waits for it, and runs it (not the plan before it)
+    s, client = suite
+    executor = s["executor"]
+    reset(client)
+    first = load(client, grasp_plan(library, waypoints=((0.0, 0.0), (0.5, 0.1))))
+    real = executor._decode_trajectory
+
+    def slow(msg):
+        time.sleep(0.5)
+        return real(msg)
+    executor._decode_trajectory = slow
+    try:
+        second = client.publish_plan(grasp_plan(library, waypoints=((0.0, 0.0), (0.6, 0.1))))
+        assert client.wait_for(lambda: executor._undecoded > 0, 5.0)
+        ok, msg = client.call("/executor/execute")
+    finally:
+        del executor._decode_trajectory
+    assert ok, msg
+    assert second != first and msg["plan_stamp"] == second
+    assert client.wait_result(msg["run"], 20.0) is not None
