@@ -24,7 +24,6 @@ from . import conversions as cv
 from .qos import COMMAND_QOS, CONTACT_QOS, LATCHED
 
 
-
 class SuiteClient:
     """Talks to the suite through ROS only: services, topics; records what it hears."""
 

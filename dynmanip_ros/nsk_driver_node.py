@@ -45,7 +45,6 @@ from .params import NSK_DRIVER, ParamCache, declare_config_dir, load_node_defaul
 from .spin import spin_node
 
 
-
 def true_arm(arm, scale: dict):
     """The arm with its 'true' motor: nominal parameters times the scale factors."""
     motor = dataclasses.replace(
@@ -124,7 +123,7 @@ class NskDriverNode(Node):
         self.last_contact_pub = -math.inf
         self.next_state = self.t
         self.next_odom = self.t
-        self.last_events = []
+        self.last_why = ""  # the reason of the object's latest mode change
         self.step_events = []  # the object's mode changes in the current servo step
 
         self.joint_pub = self.create_publisher(JointState, "/joint_states", 50)
@@ -319,7 +318,7 @@ class NskDriverNode(Node):
                 events = []
             if events:
                 self.step_events.extend(events)
-                self.last_events = (self.last_events + list(events))[-10:]
+                self.last_why = str(events[-1].why)
 
     def _world_surfaces(self):
         return tuple(getattr(self.library.world, "surfaces", ()) or ())
@@ -392,7 +391,7 @@ class NskDriverNode(Node):
         self.contact_key = key
         self.last_contact_pub = t
         if why is None:
-            why = str(getattr(self.last_events[-1], "why", "")) if self.last_events else ""
+            why = self.last_why
         self.contact_pub.publish(cv.string_msg(
             {"mode": key[0], "surface": key[1], "t": t, "stamp": cv.stamp_ns(self._stamp(t)),
              "why": why}))
@@ -481,7 +480,7 @@ class NskDriverNode(Node):
         self.brake = None
         self.peak_torque_seen = 0.0
         self.margins.clear()
-        self.last_events = []
+        self.last_why = ""
         self.contact_key = None
         self.next_odom = self.t
         state = sim.state()

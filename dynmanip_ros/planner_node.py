@@ -51,7 +51,6 @@ from .qos import LATCHED
 from .spin import spin_node
 
 
-
 class PlanCancelled(Exception):
     """Raised from the planner's progress callback to stop a plan (node shutting down)."""
 
