@@ -43,3 +43,20 @@ def _frozen_heap(request):
         gc.collect()
         gc.freeze()
     yield
+
+
+@pytest.fixture(scope="module")
+def library():
+    """The shipped library (config/), loaded once per test module (a module may define its
+    own)."""
+    from dynmanip_core.config import load_library
+    return load_library()
+
+
+@pytest.fixture(scope="module")
+def carry(library):
+    """The shipped carry's plan."""
+    from dynmanip_core.planner import plan
+    p = plan(library, "carry")
+    assert p.success, p.message
+    return p

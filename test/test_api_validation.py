@@ -22,6 +22,11 @@ from dynmanip_core.roll import RollGeometry, RollRK4, integrate_roll
 
 LIB = load_library()
 CARRY = LIB.tasks["carry"]
+
+
+def cases(table, names="what,call,exc,pattern"):
+    """Parametrize a test by a table of refusals, each row's first entry its id."""
+    return pytest.mark.parametrize(names, table, ids=[row[0] for row in table])
 NAN, INF = float("nan"), float("inf")
 
 
@@ -48,8 +53,7 @@ BAD_PLAN_REQUESTS = [
 ]
 
 
-@pytest.mark.parametrize("what,kwargs,exc,pattern", BAD_PLAN_REQUESTS,
-                         ids=[b[0] for b in BAD_PLAN_REQUESTS])
+@cases(BAD_PLAN_REQUESTS, "what,kwargs,exc,pattern")
 def test_plan_refuses_a_bad_request(what, kwargs, exc, pattern):
     with pytest.raises(exc, match=pattern):
         planner.plan(LIB, "carry", cache=False, **kwargs)
@@ -58,8 +62,7 @@ def test_plan_refuses_a_bad_request(what, kwargs, exc, pattern):
 BAD_PLAN_TASK_REQUESTS = [b for b in BAD_PLAN_REQUESTS if "overrides" not in b[1]]
 
 
-@pytest.mark.parametrize("what,kwargs,exc,pattern", BAD_PLAN_TASK_REQUESTS,
-                         ids=[b[0] for b in BAD_PLAN_TASK_REQUESTS])
+@cases(BAD_PLAN_TASK_REQUESTS, "what,kwargs,exc,pattern")
 def test_plan_task_refuses_a_bad_request(what, kwargs, exc, pattern):
     with pytest.raises(exc, match=pattern):
         planner.plan_task(LIB, CARRY, **kwargs)
@@ -166,8 +169,7 @@ BAD_SOLUTIONS = [
 ]
 
 
-@pytest.mark.parametrize("what,change,exc,pattern", BAD_SOLUTIONS,
-                         ids=[b[0] for b in BAD_SOLUTIONS])
+@cases(BAD_SOLUTIONS, "what,change,exc,pattern")
 def test_verify_plan_refuses_a_solution_that_does_not_fit_the_task(carry_plan, what, change,
                                                                     exc, pattern):
     with pytest.raises(exc, match=pattern):
@@ -279,8 +281,7 @@ BAD_SPLINE_CALLS = [
 ]
 
 
-@pytest.mark.parametrize("what,call,exc,pattern", BAD_SPLINE_CALLS,
-                         ids=[b[0] for b in BAD_SPLINE_CALLS])
+@cases(BAD_SPLINE_CALLS)
 def test_spline_refuses_bad_arguments(what, call, exc, pattern):
     with pytest.raises(exc, match=pattern):
         call()
@@ -360,8 +361,7 @@ BAD_FLIGHT_CALLS = [
 ]
 
 
-@pytest.mark.parametrize("what,call,exc,pattern", BAD_FLIGHT_CALLS,
-                         ids=[b[0] for b in BAD_FLIGHT_CALLS])
+@cases(BAD_FLIGHT_CALLS)
 def test_flight_refuses_bad_arguments(what, call, exc, pattern):
     with pytest.raises(exc, match=pattern):
         call()
@@ -429,8 +429,7 @@ BAD_ROLL_CALLS = [
 ]
 
 
-@pytest.mark.parametrize("what,call,exc,pattern", BAD_ROLL_CALLS,
-                         ids=[b[0] for b in BAD_ROLL_CALLS])
+@cases(BAD_ROLL_CALLS)
 def test_integrate_roll_refuses_bad_arguments(what, call, exc, pattern):
     with pytest.raises(exc, match=pattern):
         call()

@@ -11,7 +11,6 @@ import math
 import numpy as np
 import pytest
 
-from dynmanip_core.config import load_library
 from dynmanip_core.planner import plan, verify_plan
 from dynmanip_core.simulator import replay_plan
 
@@ -19,11 +18,6 @@ PAPER_TASKS = ["snatch", "throw", "roll", "rolling_throw"]
 PAPER_MU = {"snatch": 0.609, "throw": 0.156, "rolling_throw": 1.011}
 
 pytestmark = pytest.mark.slow
-
-@pytest.fixture(scope="module")
-def library():
-    return load_library()
-
 
 _PLANS = {}
 

@@ -7,22 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from dynmanip_core.config import load_library
-from dynmanip_core.planner import plan
 from dynmanip_core.robustness import disturbance, tracking_tolerance
 from dynmanip_core.simulator import replay_plan
-
-
-@pytest.fixture(scope="module")
-def library():
-    return load_library()
-
-
-@pytest.fixture(scope="module")
-def carry(library):
-    p = plan(library, "carry")
-    assert p.success, p.message
-    return p
 
 
 @pytest.mark.parametrize("phase", [0.0, 1.0, math.pi])

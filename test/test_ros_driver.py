@@ -5,7 +5,6 @@ import time
 import numpy as np
 import pytest
 
-from dynmanip_core.config import load_library
 from dynmanip_core.execution import CommandSchedule
 from dynmanip_core.plan import ArmTrajectory
 from dynmanip_core.simulator import Event
@@ -16,11 +15,6 @@ from test_ros_conversions import MALFORMED, command
 
 pytestmark = pytest.mark.timeout(120)
 DRIVER = "dynmanip/nsk_driver"
-
-
-@pytest.fixture(scope="module")
-def library():
-    return load_library()
 
 
 @pytest.fixture(scope="module")

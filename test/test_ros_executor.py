@@ -11,7 +11,6 @@ from builtin_interfaces.msg import Time
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
-from dynmanip_core.config import load_library
 from dynmanip_ros import conversions as cv
 from dynmanip_ros.bringup import Bringup
 from dynmanip_ros.qos import CONTACT_QOS
@@ -19,11 +18,6 @@ from ros_support import STALL_TOLERANT, Client, grasp_plan
 
 pytestmark = pytest.mark.timeout(120)
 EXECUTOR = "dynmanip/executor"
-
-
-@pytest.fixture(scope="module")
-def library():
-    return load_library()
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +33,15 @@ def load(client, plan):
     stamp = client.publish_plan(plan)
     assert client.wait_executor_has(stamp), "the executor did not receive the plan"
     return stamp
+
+
+def start(client, plan):
+    """Reset the drive to the carry, load ``plan`` and execute it: the execute answer."""
+    reset(client)
+    load(client, plan)
+    ok, msg = client.call("/executor/execute")
+    assert ok, msg
+    return msg
 
 
 def reset(client, task="carry"):
@@ -205,10 +208,7 @@ def test_measurements_in_the_wrong_frame_or_far_from_the_clock_are_ignored(suite
 
 def test_a_feedforward_change_applies_from_the_next_run(suite, library):
     _, client = suite
-    reset(client)
-    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3))))
-    ok, msg = client.call("/executor/execute")
-    assert ok, msg
+    msg = start(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3))))
     time.sleep(msg["starts_in"] + 0.3)
     set_param(suite, "executor", "feedforward", False)
     try:
@@ -265,10 +265,7 @@ def test_a_plan_beyond_the_motor_limits_is_refused(suite, library):
 
 def test_abort_brakes_to_rest_within_the_torque_limit(suite, library):
     _, client = suite
-    reset(client)
-    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 1.0))))
-    ok, msg = client.call("/executor/execute")
-    assert ok, msg
+    msg = start(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 1.0))))
     time.sleep(msg["starts_in"] + 0.45)  # mid-motion, near the top speed
     ok, ab = client.call("/executor/abort")
     assert ok and ab["aborted_run"] == msg["run"] and ab["brake_time"] > 0
@@ -285,10 +282,7 @@ def test_abort_brakes_to_rest_within_the_torque_limit(suite, library):
 def test_preempting_mid_motion_stops_safely_and_refuses_a_plan_from_elsewhere(suite,
                                                                               library):
     _, client = suite
-    reset(client)
-    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 1.0))))
-    ok, first = client.call("/executor/execute")
-    assert ok, first
+    first = start(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 1.0))))
     time.sleep(first["starts_in"] + 0.4)
     load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, -0.3))))
     ok, second = client.call("/executor/execute")
@@ -306,10 +300,7 @@ def test_preempting_mid_motion_stops_safely_and_refuses_a_plan_from_elsewhere(su
 
 def test_preempting_during_a_dwell_hands_over_to_the_new_plan(suite, library):
     _, client = suite
-    reset(client)
-    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (0.8, 0.3), (3.0, 0.3))))
-    ok, first = client.call("/executor/execute")
-    assert ok, first
+    first = start(client, grasp_plan(library, waypoints=((0.0, 0.0), (0.8, 0.3), (3.0, 0.3))))
     time.sleep(first["starts_in"] + 1.3)  # the arm dwells at 0.3 rad
     second_plan = grasp_plan(library, waypoints=((0.0, 0.3), (1.0, 0.0)))
     load(client, second_plan)
@@ -347,10 +338,7 @@ def test_the_tracking_watchdog_aborts_and_reports(suite, library):
                             and tag in d[2], 5.0)
     assert diag is not None and "tracking error" in diag[2]
     # and the executor still serves
-    reset(client)
-    load(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3))))
-    ok, msg = client.call("/executor/execute")
-    assert ok, msg
+    msg = start(client, grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3))))
     assert client.wait_result(msg["run"], 10.0)["success"]
 
 

@@ -13,17 +13,11 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 
-from dynmanip_core.config import load_library
 from dynmanip_ros.bringup import Bringup
 from ros_support import STALL_TOLERANT, Client
 
 PAPER_TASKS = ("snatch", "throw", "roll", "rolling_throw")
 pytestmark = [pytest.mark.timeout(300)]
-
-
-@pytest.fixture(scope="module")
-def library():
-    return load_library()
 
 
 @pytest.fixture(scope="module")

@@ -13,10 +13,8 @@ import re
 import numpy as np
 import pytest
 
-from dynmanip_core.config import load_library
 from dynmanip_core.model import Arm, Contact, Motor, Obstacle, RigidObject, Surface
 from dynmanip_core.plan import Plan
-from dynmanip_core.planner import plan as plan_task
 from dynmanip_core.robustness import disturbance, tracking_tolerance
 from dynmanip_core.simulator import (SIM_DEFAULTS, SIM_OPTION_RANGES, FreeState,
                                      ObjectSimulator, replay_plan, simulate)
@@ -306,18 +304,6 @@ def swing_plan(success=True):
 
 
 SWING_LIBRARY = swing_library(BLOCK, ON_TOP)
-
-
-@pytest.fixture(scope="module")
-def library():
-    return load_library()
-
-
-@pytest.fixture(scope="module")
-def carry(library):
-    p = plan_task(library, "carry")
-    assert p.success, p.message
-    return p
 
 
 @pytest.mark.parametrize("settle", [-0.5, 0.0, math.inf, math.nan])

@@ -18,7 +18,6 @@ import time
 
 import pytest
 
-from dynmanip_core.config import load_library
 from dynmanip_core.planner import apply_overrides, initial_guesses, make_problems, plan
 from dynmanip_core.start_pool import POOL, StartPoolError, check_workers
 
@@ -27,11 +26,6 @@ CLOCK = ("time", "best_time")
 
 def _records(p):
     return [{k: v for k, v in r.items() if k not in CLOCK} for r in p.solver["runs"]]
-
-
-@pytest.fixture(scope="module")
-def library():
-    return load_library()
 
 
 def _ready_helper():
