@@ -93,10 +93,6 @@ def uncached(fun) -> dict:
     return {"cache": False} if "cache" in inspect.signature(fun).parameters else {}
 
 
-def default_starts() -> int:
-    return inspect.signature(plan).parameters["n_random"].default
-
-
 def log(msg: str) -> None:
     print(f"[bench] {msg}", file=sys.stderr, flush=True)
 
@@ -390,18 +386,20 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
         w("")
     cmd = "python bench/bench_planner.py " + " ".join(args.argv)
     w(f"Command: `{cmd.strip()}`.  Medians over {args.repeat} plan(s) per task, each "
-      f"with the default starts (task-shaped guesses plus "
-      f"{default_starts() if args.starts is None else args.starts} seeded random ones).  "
-      f"*One start* is the winning start's `solve_start` (restoration + SLSQP) in wall time, "
-      f"and the CPU time from the previous start's end to its own (so including its "
-      f"re-check); *every start* is the median of `solve_start`'s wall time over all the "
-      f"starts of all the plans (the other reading of the issue's \"median time of one "
-      f"start\"); *whole plan* is `plan()` (every start, its dense re-check, the plan "
-      f"record); *in evaluations* is the share of the whole plan's CPU time spent evaluating "
-      f"the NLP (every block and its Jacobian at a design vector: one *evaluation*), the rest "
-      f"being SLSQP, the restoration's least squares, the re-checks and the plan record.  For "
-      f"a sequence (`demo`: its primitives glued by carries) one start is the sum of the "
-      f"primitives' winning starts, and the paper has no figure.")
+      + ("with its task's own starts (task-shaped guesses plus the seeded random ones of "
+         "its planner option `random_starts`: 4 where config/tasks.yaml gives none).  "
+         if args.starts is None else
+         f"with the task-shaped guesses plus {args.starts} seeded random ones (`--starts`).  ")
+      + "*One start* is the winning start's `solve_start` (restoration + SLSQP) in wall time, "
+      "and the CPU time from the previous start's end to its own (so including its "
+      "re-check); *every start* is the median of `solve_start`'s wall time over all the "
+      "starts of all the plans (the other reading of the issue's \"median time of one "
+      "start\"); *whole plan* is `plan()` (every start, its dense re-check, the plan "
+      "record); *in evaluations* is the share of the whole plan's CPU time spent evaluating "
+      "the NLP (every block and its Jacobian at a design vector: one *evaluation*), the rest "
+      "being SLSQP, the restoration's least squares, the re-checks and the plan record.  For "
+      "a sequence (`demo`: its primitives glued by carries) one start is the sum of the "
+      "primitives' winning starts, and the paper has no figure.")
     w("")
     if results:
         w("### Paper tasks and the demo sequence")

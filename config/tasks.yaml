@@ -154,6 +154,9 @@ tasks:
   # mu 1.0 (8 of 10 at 30) and the winning start takes about 150 ms (250 at 30).  Which
   # basin the starts find depends on the grid as much as on the starts: 22, 24, 26, 27 and
   # 28 samples gave 0, 0, 9, 3 and 0 of 10 within 2 %, 20 gave 7.
+  # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
+  # random start after the shaped guesses, not 4: its random starts 2 to 4 never won, and
+  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube
@@ -168,7 +171,7 @@ tasks:
       contact: {surface: top, s: 0.80, edge: 0}
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, restore_max_nfev: 200, restore_stall_iterations: 20,
-              stall_iterations: 20}
+              stall_iterations: 20, random_starts: 1}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -3.141592653589793}
     limits:
@@ -252,6 +255,9 @@ tasks:
   # 10 of 10 perturbed runs (mu 1.547 to 1.629); ramp 3 at 4 steps 5 of 10, ramp 4 at 8
   # steps 7 of 10, ramp 3 at 8 steps with 2 rounds 7 of 10.  13 and 15 knots found plans
   # (before the ramp) at mu 1.58 to 1.98.
+  # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
+  # random start after the shaped guesses, not 4: its random starts 2 to 4 never won, and
+  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block
@@ -266,7 +272,7 @@ tasks:
       contact: {surface: top, s: 0.85, edge: 0}
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25,
-              restore_rounds: 4, handover_ramp: 3, roll_substeps: 8}
+              restore_rounds: 4, handover_ramp: 3, roll_substeps: 8, random_starts: 1}
     limits:
       theta_end: [-0.3, 0.3]
       durations:
@@ -285,6 +291,9 @@ tasks:
   # found a plan from 75 of 80 starts, at mu 0.703, whose vertex 3 grazed the arm 0.2 mm
   # deep after the release, which threw the block off in replay; the re-check now rejects
   # it (README "Known gaps"), and 11 knots plan at mu 0.732.
+  # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
+  # random start after the shaped guesses, not 4: its random starts 2 to 4 never won, and
+  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.
   demo_rolling_throw:
     description: "demo: rolling throw of the block, half a turn, landing in place (grf)"
     object: block
@@ -300,7 +309,8 @@ tasks:
     roll: {to_edge: 2}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 3, s: 0.926, psi: -4.71238898038469}
-    planner: {restore_max_nfev: 200, restore_stall_iterations: 20, slsqp: numba}
+    planner: {restore_max_nfev: 200, restore_stall_iterations: 20, slsqp: numba,
+              random_starts: 1}
     limits:
       durations:
         g1: [0.1, 1.5]

@@ -37,7 +37,8 @@ def register(subparsers):
                         "dynmanip_core.problem.PLANNER_DEFAULTS), e.g. --option slsqp=numba "
                         "(repeatable; for a sequence, over each step's)")
     p.add_argument("--starts", type=int, default=None, metavar="N",
-                   help="random starts in addition to the task-shaped guesses")
+                   help="random starts in addition to the task-shaped guesses, for every "
+                        "task planned (default: each task's planner option random_starts)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
                    help="processes solving the starts, this one included (default: the "
                         "number of CPUs, %(default)s here); the plan is the same for any N")

@@ -186,7 +186,7 @@ class PlanWorker:
 
     # ------------------------------------------------------------------ requests
     def plan(self, name: str, overrides: dict | None = None, progress=None,
-             n_random: int = 4, options: dict | None = None, cancel_check=None,
+             n_random: int | None = None, options: dict | None = None, cancel_check=None,
              workers: int = 1) -> Plan:
         """:func:`dynmanip_core.planner.plan` in the child; same arguments and result.
 

@@ -460,9 +460,13 @@ def _check_int(name: str, value, minimum: int, meaning: str) -> int:
     return int(value)
 
 
-def _check_n_random(n_random) -> int:
-    """``n_random`` as an int >= 0, or a TypeError / ValueError naming it."""
-    return _check_int("n_random", n_random, 0, "random starts after the shaped ones")
+def _check_n_random(n_random) -> int | None:
+    """``n_random`` None (each task's planner option ``random_starts``) or an int >= 0, or a
+    TypeError / ValueError naming it."""
+    if n_random is None:
+        return None
+    return _check_int("n_random", n_random, 0, "random starts after the shaped ones, or "
+                      "None for each task's planner option random_starts")
 
 
 def _check_mapping(name: str, value, what: str):
@@ -478,9 +482,9 @@ def _check_mapping(name: str, value, what: str):
                             f"got the key {key!r}")
 
 
-def _check_request(n_random, options, workers, progress) -> int:
+def _check_request(n_random, options, workers, progress) -> int | None:
     """The checks of a planning request's common arguments: ``n_random`` (returned as an
-    int), ``options``, ``workers`` and ``progress``."""
+    int, or None), ``options``, ``workers`` and ``progress``."""
     n_random = _check_n_random(n_random)
     _check_mapping("options", options, "planner options (option name -> value)")
     check_workers(workers)
@@ -510,7 +514,7 @@ _CACHE_SIZE = 32
 
 
 def plan(library: Library, name: str, overrides: dict | None = None, progress=None,
-         n_random: int = 4, options: dict | None = None, cache: bool = True,
+         n_random: int | None = None, options: dict | None = None, cache: bool = True,
          workers: int = 1) -> Plan:
     """Plan task or sequence ``name`` of the library.
 
@@ -523,7 +527,9 @@ def plan(library: Library, name: str, overrides: dict | None = None, progress=No
 
     The request is checked before anything is planned (a TypeError / ValueError names the
     argument): ``name`` a str, ``overrides`` None or a mapping of dotted field paths,
-    ``n_random`` an int >= 0, ``options`` None or a mapping of planner options,
+    ``n_random`` None or an int >= 0 (the random starts of every task planned, in place of
+    each task's planner option ``random_starts``), ``options`` None or a mapping of planner
+    options,
     ``workers`` an int >= 1, ``progress`` None or a callable."""
     _check_library(library)
     if not isinstance(name, str):
@@ -565,7 +571,7 @@ def _plan_uncached(library, name, item, overrides, progress, n_random, options,
                          workers=workers)
 
 
-def plan_task(library: Library, task: Task, progress=None, n_random: int = 4,
+def plan_task(library: Library, task: Task, progress=None, n_random: int | None = None,
               options: dict | None = None, workers: int = 1) -> Plan:
     """Multi-start SQP for one primitive; the best re-checked start wins.
 
@@ -654,15 +660,16 @@ class _MultiStart:
         self.task = task
         self.problem, self.relaxed = make_problems(library.arm, obj, task, options)
         self.spec = pickle.dumps((library.arm, obj, task, options))
-        self.n_random = n_random
-        self.starts = initial_guesses(self.problem, n_random=n_random)
+        # the request's count, or the task's own (planner option random_starts)
+        self.n_random = self.problem.opts["random_starts"] if n_random is None else n_random
+        self.starts = initial_guesses(self.problem, n_random=self.n_random)
         self.pending = list(range(len(self.starts)))  # starts not yet solved
         self.runs = []
         self.batches = 1
 
     def retry(self, retry_batches: int):
-        """While no start is feasible, up to ``retry_batches`` more batches of n_random
-        random starts (the next draws of the same seeded stream), pending."""
+        """While no start is feasible, up to ``retry_batches`` more batches of
+        ``self.n_random`` random starts (the next draws of the same seeded stream), pending."""
         self.pending = []
         if any(r["feasible"] for r in self.runs) or self.n_random == 0 \
                 or self.batches > retry_batches:
@@ -1077,7 +1084,7 @@ def _joined(chunks, chunk):
     return t, th, dth, ddth, tau, phase
 
 
-def plan_sequence(library: Library, seq, progress=None, n_random: int = 4,
+def plan_sequence(library: Library, seq, progress=None, n_random: int | None = None,
                   options: dict | None = None, workers: int = 1) -> Plan:
     """Plan a composed task: each primitive starts where the previous one ended, glued by
     static-equilibrium carries (minimum-jerk moves, checked against the grasp cone).

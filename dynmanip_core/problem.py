@@ -98,9 +98,12 @@ PLANNER_DEFAULTS = {
     #                          fell by less than stall_violation (relative).  Runs that
     #                          wander cost the multi-start most of its time
     #                          (docs/design-notes.md, "Robust SQP")
+    "random_starts": 4,  # seeded random starts after the task-shaped guesses (a request's
+    #                      n_random, where given, overrides it); docs/design-notes.md,
+    #                      "Random starts per task"
     "retry_batches": 1,  # when no start of a multi-start is feasible, up to this many more
-    #                      batches of n_random random starts each (the next draws of the
-    #                      same seeded stream), until one is (0: none)
+    #                      batches of random_starts random starts each (the next draws of
+    #                      the same seeded stream), until one is (0: none)
     "stall_ftol": 1e-6,
     "stall_violation": 0.01,
     "restore_rounds": 2,  # rounds of a start: restoration then SLSQP, again from where an
@@ -155,6 +158,7 @@ PLANNER_RANGES = {
     # SLSQP's accuracy; its feasibility tolerance is 10 ftol: 0 never converges
     "ftol": ("real", 0.0, np.inf, True, True),
     "stall_iterations": ("int", 1),
+    "random_starts": ("int", 0),
     "retry_batches": ("int", 0),
     "stall_ftol": ("real", 0.0, np.inf, False, True),  # relative
     # "fell by less than this fraction": 1 or more would call every run stalled

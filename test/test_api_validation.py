@@ -36,7 +36,6 @@ BAD_PLAN_REQUESTS = [
     # (id, keyword arguments of plan(LIB, "carry", ...), exception, message pattern)
     ("n_random -1", {"n_random": -1}, ValueError, r"n_random must be an integer >= 0.*got -1"),
     ("n_random 2.5", {"n_random": 2.5}, TypeError, r"n_random must be an integer >= 0.*2\.5"),
-    ("n_random None", {"n_random": None}, TypeError, r"n_random must be an integer.*None"),
     ("n_random '2'", {"n_random": "2"}, TypeError, r"n_random must be an integer.*'2'"),
     ("n_random True", {"n_random": True}, TypeError, r"n_random must be an integer.*True"),
     ("workers 0", {"workers": 0}, ValueError, r"workers must be an integer >= 1.*got 0"),

@@ -33,8 +33,8 @@ import pytest
 from dynmanip_core.config import load_library
 from dynmanip_core.plan import SCHEMA, Plan, plain
 from dynmanip_core.planner import (apply_overrides, initial_guesses, make_problems,
-                                   nlp_violation, plan, restore_feasibility, run_start,
-                                   solve_start, verify_plan)
+                                   nlp_violation, plan, plan_task, restore_feasibility,
+                                   run_start, solve_start, verify_plan)
 from dynmanip_core.problem import PLANNER_DEFAULTS, ManipulationProblem, check_options
 from dynmanip_core.recheck import recheck
 
@@ -314,16 +314,19 @@ def test_the_tip_margin_falls_linearly_to_zero_at_a_handover(ramp):
 
 def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 4 rounds per
-    # start), the paper's rolling throw for the exact onset alone (beside its restorations'
-    # 200 evaluations and its stall window); the other paper tasks for neither
+    # start and its one random start), the paper's rolling throw for the exact onset alone
+    # (beside its restorations' 200 evaluations, its stall window and its one random
+    # start); the other paper tasks for neither
     assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 4,
-                                                    "handover_ramp": 3, "roll_substeps": 8}
+                                                    "handover_ramp": 3, "roll_substeps": 8,
+                                                    "random_starts": 1}
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
     assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True,
                                                         "restore_max_nfev": 200,
                                                         "restore_stall_iterations": 20,
-                                                        "stall_iterations": 20}
+                                                        "stall_iterations": 20,
+                                                        "random_starts": 1}
     names = {b.name for b in build("rolling_throw").blocks}
     assert "roll_onset" in names and "roll_min_rate" not in names
     for t in ("snatch", "throw", "roll"):
@@ -872,6 +875,30 @@ def test_no_feasible_start_brings_retry_batches_of_random_starts():
     assert again.solver["batches"] == 1 and again.solver["starts"] == len(first)
     # a feasible first batch draws no more
     assert plan(LIB, "carry", n_random=1).solver["batches"] == 1
+
+
+def test_a_tasks_random_starts_option_sets_its_random_starts_and_n_random_overrides_it():
+    # without n_random each task runs its own planner option random_starts (its config's,
+    # or the request's options over it); an explicit n_random replaces it for every task
+    def kinds(**kw):
+        return [r["kind"] for r in plan(LIB, "carry", cache=False, **kw).solver["runs"]]
+    shaped = ["shaped"] * len(initial_guesses(build("carry"), n_random=0))
+    assert kinds() == shaped + ["random"] * PLANNER_DEFAULTS["random_starts"]
+    assert kinds(options={"random_starts": 1}) == shaped + ["random"]
+    assert kinds(options={"random_starts": 0}) == shaped
+    assert kinds(n_random=2, options={"random_starts": 0}) == shaped + ["random"] * 2
+    assert kinds(n_random=0, options={"random_starts": 3}) == shaped
+    task = dataclasses.replace(LIB.tasks["carry"], planner=(("random_starts", 2),))
+    assert [r["kind"] for r in plan_task(LIB, task).solver["runs"]] == shaped + ["random"] * 2
+
+
+def test_retry_batches_draw_the_tasks_own_random_starts():
+    # with n_random not given, a retry batch is random_starts random starts, as the first
+    p = plan(LIB, "throw", {"goal.surface": "top", "goal.s": 0.05}, cache=False,
+             options={"retry_batches": 1, "random_starts": 1})
+    first = initial_guesses(build("throw"), n_random=1)
+    assert not p.success and p.solver["batches"] == 2
+    assert [r["kind"] for r in p.solver["runs"]][len(first) - 1:] == ["random"] * 2
 
 
 def test_a_first_stage_stuck_at_mu_max_ends_its_start():
