@@ -31,6 +31,7 @@ last bit either way.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -346,6 +347,18 @@ def parse_phases(phases: str):
     return keys, phases.endswith("f")
 
 
+class _Iterate(dict):
+    """An iterate's shared quantities (:meth:`ManipulationProblem.iterate`): a dict that
+    can be referred to weakly.  Its phases complete it (:class:`_Phase`) through a weak
+    reference, so that nothing in it refers back to it: an iterate is freed the moment the
+    next one replaces it, with its arrays (a Jacobian's are hundreds of kB), rather than
+    left in a reference cycle until the garbage collector finds it.  With the cycle, a
+    rolling-throw plan left 30 600 objects to the collector, whose collections cost it
+    tens of milliseconds (bench/RESULTS.md, "Iterates freed at once")."""
+
+    __slots__ = ("__weakref__",)
+
+
 class _Phase(dict):
     """A phase's shared quantities at an iterate.  Its derivative entries (du, dpsi_dz,
     ddpsi_dz) may be left out of a values-only iterate; the first use of one computes
@@ -658,13 +671,18 @@ class ManipulationProblem:
             for k in self.contact_phases:
                 dT_dz[self.i_dur[k]] = 1.0
             self._dT_dz = dT_dz
-        it = {"z": np.asarray(z, dtype=float), "knots": knots, "dur": dur, "mu": mu, "T": T,
-              "dT_dz": dT_dz, "phase": {}, "has_jac": False, "values_only": False,
-              "_arm": {}}
+        it = _Iterate({"z": np.asarray(z, dtype=float), "knots": knots, "dur": dur, "mu": mu,
+                       "T": T, "dT_dz": dT_dz, "phase": {}, "has_jac": False,
+                       "values_only": False, "_arm": {}})
         grid = self._grids()
+        it_ref = weakref.ref(it)  # not ``it`` itself: its phases would hold it in a cycle
 
         def complete():
-            self._derivatives(it)
+            owner = it_ref()
+            if owner is None:
+                raise RuntimeError("a phase's derivatives were asked for after its iterate "
+                                   "was freed: keep the iterate, not its phase alone")
+            self._derivatives(owner)
         for key in self.contact_phases:
             if key == "roll":
                 N, cs = grid["N"], grid["cs"]

@@ -76,6 +76,44 @@ def design_points(problem):
     return z0, z1
 
 
+def test_an_iterate_is_freed_as_soon_as_the_next_replaces_it():
+    # nothing in an iterate refers back to it (its phases complete it through a weak
+    # reference), so reference counting frees it and its arrays at once, without the
+    # garbage collector; a values-only iterate completes its derivatives all the same
+    import gc
+    import weakref
+    problem = build("rolling_throw")
+    z0, z1 = design_points(problem)
+    gc.disable()
+    try:
+        for jac in (True, False):
+            it = problem.iterate(z0, jac=jac)
+            gone = weakref.ref(it)
+            del it
+            problem.iterate(z1, jac=jac)
+            assert gone() is None, jac
+        it = problem.iterate(z0, jac=False)
+        assert not it["has_jac"]
+        du = it["phase"]["roll"]["du"]  # the first use of a derivative completes them all
+        assert it["has_jac"] and du.shape[-1] == problem.n
+        np.testing.assert_array_equal(du, problem.iterate(z0)["phase"]["roll"]["du"])
+        phase = it["phase"]["g1"]
+        problem.iterate(z1, jac=False)
+        del it
+        assert phase["u"] is not None  # its values stay with it
+    finally:
+        gc.enable()
+
+
+def test_a_phase_kept_past_its_iterate_says_so_when_its_derivatives_are_asked_for():
+    problem = build("throw")
+    z0, z1 = design_points(problem)
+    phase = problem.iterate(z0, jac=False)["phase"]["g1"]
+    problem.iterate(z1, jac=False)  # the iterate of z0 is freed
+    with pytest.raises(RuntimeError, match="after its iterate was freed"):
+        phase["du"]
+
+
 def evaluate_all(problem, z):
     """{block name (or 'objective'): (values (m,), Jacobian (m, n))} at z."""
     it = problem.iterate(z)
