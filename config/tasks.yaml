@@ -42,6 +42,10 @@ tasks:
   # 45 deg to the block's bottom face (psi0 = 3 pi/4).  Swinging counter-clockwise the palm
   # pushes the corner to the right; fast enough the block tips on that corner until its long
   # face (edge 2) lands on the palm, and the arm brings it to rest.
+  # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
+  # random start after the shaped guesses, not 4: its plan comes from its third shaped
+  # guess, its random starts end at mu 0.99 to 1.56, and with 1 all 10 robustness runs
+  # planned at the mu they had with 4, to the last bit.
   snatch:
     description: snatch the block off a table onto the palm (rg)
     object: block
@@ -50,7 +54,7 @@ tasks:
     samples: 30
     objective: min_mu
     mu_max: 3.0
-    planner: {slsqp: numba}
+    planner: {slsqp: numba, random_starts: 1}
     initial:
       theta: -1.5707963267948966
       dtheta: 0.0
