@@ -529,8 +529,7 @@ def plan(library: Library, name: str, overrides: dict | None = None, progress=No
     argument): ``name`` a str, ``overrides`` None or a mapping of dotted field paths,
     ``n_random`` None or an int >= 0 (the random starts of every task planned, in place of
     each task's planner option ``random_starts``), ``options`` None or a mapping of planner
-    options,
-    ``workers`` an int >= 1, ``progress`` None or a callable."""
+    options, ``workers`` an int >= 1, ``progress`` None or a callable."""
     _check_library(library)
     if not isinstance(name, str):
         raise TypeError(f"name must be the name (str) of a task or sequence of the library, "

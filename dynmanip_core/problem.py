@@ -351,8 +351,8 @@ class _Iterate(dict):
     """An iterate's shared quantities (:meth:`ManipulationProblem.iterate`): a dict that
     can be referred to weakly.  Its phases complete it (:class:`_Phase`) through a weak
     reference, so that nothing in it refers back to it: an iterate is freed the moment the
-    next one replaces it, with its arrays (a Jacobian's are hundreds of kB), rather than
-    left in a reference cycle until the garbage collector finds it.  With the cycle, a
+    next one replaces it, with its arrays (hundreds of kB in all), rather than left in a
+    reference cycle until the garbage collector finds it.  With the cycle, a
     rolling-throw plan left 30 600 objects to the collector, whose collections cost it
     tens of milliseconds (bench/RESULTS.md, "Iterates freed at once")."""
 
