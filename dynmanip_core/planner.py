@@ -63,15 +63,20 @@ def apply_overrides(task: Task, overrides: dict | None, library: Library | None 
     return task
 
 
+def _task_object(library: Library, task: Task):
+    """The library's object that ``task`` moves, or a KeyError naming the task and it."""
+    if task.object not in library.objects:
+        raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
+    return library.objects[task.object]
+
+
 def check_task_setup(library: Library, task: Task, options: dict | None = None) -> None:
     """Set ``task``'s NLP up as the planner will (:class:`ManipulationProblem`: the options
     and the geometry of its contacts and roll) and drop it: the checks that only that set-up
     makes, for callers that refuse a request before planning it (the CLI, the planner
     node's parameters, the bring-up's ``--param``).  KeyError for an unknown object,
     ValueError naming what else fails."""
-    if task.object not in library.objects:
-        raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
-    ManipulationProblem(library.arm, library.objects[task.object], task, options)
+    ManipulationProblem(library.arm, _task_object(library, task), task, options)
 
 
 def _override_error(task, paths, field, problem) -> ValueError:
@@ -653,9 +658,7 @@ class _MultiStart:
     records so far."""
 
     def __init__(self, library, task, options, n_random):
-        if task.object not in library.objects:
-            raise KeyError(f"task {task.name!r}: unknown object {task.object!r}")
-        obj = library.objects[task.object]
+        obj = _task_object(library, task)
         self.task = task
         self.problem, self.relaxed = make_problems(library.arm, obj, task, options)
         self.spec = pickle.dumps((library.arm, obj, task, options))
