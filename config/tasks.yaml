@@ -78,6 +78,11 @@ tasks:
   # (vertex 3, s = 0.025 m), over-rotated by 0.4 rad (psi = pi/2 + 0.4), so that the moment
   # of its falling momentum about that corner counters its counter-clockwise spin and it
   # settles back onto edge 3 (the planner requires the turn after impact to go that way).
+  # assumption (planner option, docs/design-notes.md "Robust SQP"): the catch's second stage
+  # starts SLSQP at once from where its first stage ended (touchdown_restore false), with no
+  # restoration first: all 8 starts then reach mu 0.4631 (6 of 8 with it), with 28 % fewer
+  # evaluations, and the 10 robustness runs keep their mu (bench/RESULTS.md "The throw's
+  # second stage without a restoration").
   throw:
     description: throw the block off the palm and catch it a quarter turn over (gf)
     object: block
@@ -86,6 +91,7 @@ tasks:
     samples: 30
     objective: min_mu
     mu_max: 3.0
+    planner: {touchdown_restore: false}
     initial:
       theta: -0.7
       dtheta: 0.0

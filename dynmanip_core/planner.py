@@ -317,10 +317,11 @@ REPEAT_TOL = 1e-5  # of each variable's range: a round whose restoration ends th
 
 def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = True,
                 rounds: int | None = None, feasible_tol: float = FEASIBLE_TOL,
-                give_up=None):
+                give_up=None, restore_first: bool = True):
     """One start: feasibility restoration, then SLSQP; if SLSQP stops at an infeasible
     point, restore from there and run it again (``rounds`` times at most; None: planner
-    option ``restore_rounds``).  Each restoration evaluates the residuals at most planner
+    option ``restore_rounds``).  ``restore`` False: no round restores; ``restore_first``
+    False: the first round begins with SLSQP at ``z0`` (the later ones still restore).  Each restoration evaluates the residuals at most planner
     option ``restore_max_nfev`` times.  Without a feasible iterate in hand, a round whose
     restoration ends where the previous round's did (within ``REPEAT_TOL`` of each
     variable's range) with a violation less than ``stall_violation`` (relative) lower ends
@@ -385,8 +386,8 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     iterations = 0
     span = np.where(hi > lo, hi - lo, 1.0)
     restored = None  # where the previous round's restoration ended, and its violation
-    for _ in range(opts["restore_rounds"] if rounds is None else rounds):
-        if restore:
+    for round_ in range(opts["restore_rounds"] if rounds is None else rounds):
+        if restore and (restore_first or round_ > 0):
             z_ended = z
             z, _ = restore_feasibility(problem, z, max_nfev=opts["restore_max_nfev"],
                                        tol=opts["restore_tol"],
@@ -641,7 +642,9 @@ def run_start(problem: ManipulationProblem, relaxed, i: int, kind: str, z0) -> d
                        objective=float(problem.objective_value(stage["z"])),
                        nlp_violation=nlp_violation(problem, stage["z"]))
         else:
-            run = solve_start(problem, stage["z"])
+            # touchdown_restore False: SLSQP at once from the first stage's end
+            run = solve_start(problem, stage["z"],
+                              restore_first=problem.opts["touchdown_restore"])
             run["iterations"] += stage["iterations"]
             run["evaluations"] += stage["evaluations"]
             run["time"] += stage["time"]

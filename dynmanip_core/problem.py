@@ -74,6 +74,9 @@ PLANNER_DEFAULTS = {
     "tip_margin": 0.03,  # m g: the same for the end normal forces of a line contact, which
     #                     no friction margin protects (their sign alone decides a tip)
     "catch_impact": True,  # model the touchdown (impact, pivot, settling) of a catch
+    "touchdown_restore": True,  # a catch's second stage (the whole problem, from where its
+    #                             first stage ended) begins with a restoration (True) or with
+    #                             SLSQP at once (False); docs/design-notes.md, "Robust SQP"
     "tip_on_margin": 0.2,  # a roll's landing: after the far vertex's impact the object's
     #                        kinetic energy stays below (1 - this) of the energy barrier to
     #                        tip on over that vertex (the row models the arm's motion at the
@@ -149,6 +152,7 @@ PLANNER_RANGES = {
     "friction_reserve": ("real", 0.0, 1.0, False, True),
     "tip_margin": ("real", 0.0, np.inf, False, True),  # m g
     "catch_impact": ("bool",),
+    "touchdown_restore": ("bool",),
     # the landing keeps the energy below (1 - tip_on_margin) of the barrier: 1 allows none
     "tip_on_margin": ("real", 0.0, 1.0, False, True),
     "roll_exact_onset": ("bool",),

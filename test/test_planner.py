@@ -955,6 +955,62 @@ def test_a_first_stage_stuck_at_mu_max_ends_its_start():
     assert np.array_equal(run["z"], stage["z"])
 
 
+
+def _counting_restorations(monkeypatch):
+    """planner.restore_feasibility wrapped: the list of the problems it is called on."""
+    from dynmanip_core import planner
+    calls, original = [], planner.restore_feasibility
+
+    def counted(problem, z, **kw):
+        calls.append(problem)
+        return original(problem, z, **kw)
+    monkeypatch.setattr(planner, "restore_feasibility", counted)
+    return calls
+
+
+def test_restore_first_false_skips_the_first_rounds_restoration_alone(monkeypatch):
+    problem = build("throw")
+    z0 = initial_guesses(problem)[0][1]
+    assert nlp_violation(problem, z0) > 1e-3  # a start SLSQP cannot finish in 1 iteration
+    calls = _counting_restorations(monkeypatch)
+    solve_start(problem, z0, rounds=1)
+    assert len(calls) == 1
+    calls.clear()
+    run = solve_start(problem, z0, rounds=1, restore_first=False)
+    assert calls == [] and run["iterations"] >= 1
+    # a later round still restores, from where the first round's SLSQP ended
+    run = solve_start(problem, z0, rounds=2, maxiter=1, restore_first=False)
+    assert calls == [problem] and run["iterations"] == 2
+    calls.clear()
+    solve_start(problem, z0, rounds=2, maxiter=1, restore=False)
+    assert calls == []
+
+
+@pytest.mark.parametrize("restore", [True, False])
+def test_touchdown_restore_decides_whether_a_catchs_second_stage_restores(monkeypatch,
+                                                                           restore):
+    """The throw's first start: its first stage ends feasible, and its second stage (the
+    whole problem) begins with a restoration only with planner option touchdown_restore."""
+    from dynmanip_core.planner import make_problems, run_start
+    task = LIB.tasks["throw"]
+    problem, relaxed = make_problems(LIB.arm, LIB.objects[task.object], task,
+                                     {"touchdown_restore": restore})
+    z0 = initial_guesses(problem)[0][1]
+    calls = _counting_restorations(monkeypatch)
+    run = run_start(problem, relaxed, 0, "shaped", z0)
+    assert run["feasible"]
+    assert calls[0] is relaxed and relaxed in calls
+    assert (problem in calls) == restore
+
+
+def test_the_throw_starts_its_second_stage_without_a_restoration():
+    # its config (docs/design-notes.md "Robust SQP"); the other catches keep the default
+    assert dict(LIB.tasks["throw"].planner) == {"touchdown_restore": False}
+    assert PLANNER_DEFAULTS["touchdown_restore"] is True
+    for t in ("rolling_throw", "demo_throw", "demo_rolling_throw"):
+        assert "touchdown_restore" not in dict(LIB.tasks[t].planner), t
+
+
 UNREACHABLE = [
     # (task, overrides, a constraint the failure message must name)
     # the catch at the far (-x) end of the top face, 1.2 m from the palm it leaves
