@@ -321,11 +321,12 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     """One start: feasibility restoration, then SLSQP; if SLSQP stops at an infeasible
     point, restore from there and run it again (``rounds`` times at most; None: planner
     option ``restore_rounds``).  ``restore`` False: no round restores; ``restore_first``
-    False: the first round begins with SLSQP at ``z0`` (the later ones still restore).  Each restoration evaluates the residuals at most planner
-    option ``restore_max_nfev`` times.  Without a feasible iterate in hand, a round whose
-    restoration ends where the previous round's did (within ``REPEAT_TOL`` of each
-    variable's range) with a violation less than ``stall_violation`` (relative) lower ends
-    the start: its SLSQP run would repeat the last one.  ``give_up(z)``, if given, is asked
+    False: the first round begins with SLSQP at ``z0`` (the later ones still restore).
+    Each restoration evaluates the residuals at most planner option ``restore_max_nfev``
+    times.  Without a feasible iterate in hand, a round whose restoration ends where the
+    previous round's did (within ``REPEAT_TOL`` of each variable's range) with a violation
+    less than ``stall_violation`` (relative) lower ends the start: its SLSQP run would
+    repeat the last one.  ``give_up(z)``, if given, is asked
     after each SLSQP run that ends infeasible with no feasible iterate in hand: True ends
     the start there.
 
