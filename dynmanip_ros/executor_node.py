@@ -153,15 +153,19 @@ class ExecutorNode(Node):
         # in a bring-up (bringup.SPIN_GROUPS), a new demo plan held the servo loop back by
         # 0.38 to 0.48 s, near its max_catch_up (0.5 s) beyond which it skips ahead.  What
         # they decode to is applied on the spin thread (_apply_intake).
-        self._raw_plans = queue.SimpleQueue()  # (topic, decode, message type, bytes)
+        self._raw_plans = queue.SimpleQueue()  # (decode, message type, refuse, bytes)
         self._intake = queue.SimpleQueue()  # decoded, to apply on the spin thread
         self._decoding = threading.Condition()  # guards _undecoded: taken, not yet decoded
         self._undecoded = 0
-        for topic, decode, msg_type in (
-                ("/planner/trajectory", "_decode_trajectory", JointTrajectory),
-                ("/planner/object_path", "_decode_path", Path)):
+        # per topic: its decoder (looked up by name when a message comes) and what refuses
+        # a message that cannot be read at all, as a malformed one is refused
+        for topic, decode, msg_type, refuse in (
+                ("/planner/trajectory", "_decode_trajectory", JointTrajectory,
+                 self._reject_plan),
+                ("/planner/object_path", "_decode_path", Path,
+                 functools.partial(self._ignore, "/planner/object_path"))):
             self.create_subscription(
-                msg_type, topic, functools.partial(self._take_raw, topic, decode, msg_type),
+                msg_type, topic, functools.partial(self._take_raw, decode, msg_type, refuse),
                 LATCHED, raw=True)
         self._decoder = threading.Thread(target=self._decode_loop, daemon=True,
                                          name="executor-plan-decoder")
@@ -193,10 +197,6 @@ class ExecutorNode(Node):
         return (self.get_clock().now().nanoseconds - self.epoch_ns) * 1e-9
 
     # ------------------------------------------------------------------ inputs
-    def trajectory_callback(self, msg):
-        """A /planner/trajectory message, decoded and applied at once."""
-        self._decode_trajectory(msg)()
-
     def path_callback(self, msg):
         """A /planner/object_path message, decoded and applied at once."""
         self._decode_path(msg)()
@@ -238,10 +238,10 @@ class ExecutorNode(Node):
         return functools.partial(self._keep, self.paths, cv.stamp_ns(msg.header.stamp),
                                  samples)
 
-    def _take_raw(self, topic, decode, msg_type, data):
+    def _take_raw(self, decode, msg_type, refuse, data):
         with self._decoding:
             self._undecoded += 1
-        self._raw_plans.put((topic, decode, msg_type, data))
+        self._raw_plans.put((decode, msg_type, refuse, data))
 
     def _decode_loop(self):
         """The decoder thread: serialized plan messages in, what they mean out, in order."""
@@ -249,14 +249,13 @@ class ExecutorNode(Node):
             item = self._raw_plans.get()
             if item is None:
                 return
-            topic, decode, msg_type, data = item
+            decode, msg_type, refuse, data = item
             try:
                 apply = getattr(self, decode)(deserialize_message(data, msg_type))
             except Exception as exc:  # unreadable: refused as a malformed message is
-                why = f"cannot be read as {msg_type.__name__}: {type(exc).__name__}: {exc}"
-                apply = (functools.partial(self._reject_plan, why)
-                         if decode == "_decode_trajectory"
-                         else functools.partial(self._ignore, topic, why))
+                apply = functools.partial(
+                    refuse, f"cannot be read as {msg_type.__name__}: {type(exc).__name__}: "
+                            f"{exc}")
             self._intake.put(apply)
             with self._decoding:
                 self._undecoded -= 1

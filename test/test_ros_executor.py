@@ -444,3 +444,30 @@ def test_an_execute_right_after_a_new_plan_runs_that_plan(suite, library):
     assert ok, msg
     assert second != first and msg["plan_stamp"] == second
     assert client.wait_result(msg["run"], 20.0) is not None
+
+
+def test_a_plan_message_that_cannot_be_read_is_refused_by_its_topic(suite, library):
+    # what the decoder thread cannot read (deserialize_message or the decoder raising) is
+    # refused as a malformed message of its topic is: a trajectory is a rejected plan (no
+    # plan to run), a path an ignored message
+    s, client = suite
+    executor = s["executor"]
+    rejected = executor.rejected_plans
+    ignored = executor.ignored.get("/planner/object_path", 0)
+
+    def unreadable(msg):
+        raise RuntimeError("truncated")
+    executor._decode_trajectory = executor._decode_path = unreadable
+    try:
+        client.publish_plan(grasp_plan(library, waypoints=((0.0, 0.0), (1.0, 0.3))))
+        assert client.wait_for(lambda: executor._undecoded == 0
+                               and executor.rejected_plans == rejected + 1
+                               and executor.ignored.get("/planner/object_path", 0)
+                               == ignored + 1, 10.0)
+    finally:
+        del executor._decode_trajectory, executor._decode_path
+    assert executor.plan is None
+    assert executor.plan_error == ("rejected plan on /planner/trajectory: cannot be read as "
+                                   "JointTrajectory: RuntimeError: truncated")
+    assert executor.last_ignored == ("/planner/object_path: cannot be read as Path: "
+                                     "RuntimeError: truncated")
