@@ -955,16 +955,17 @@ def test_a_first_stage_stuck_at_mu_max_ends_its_start():
     assert np.array_equal(run["z"], stage["z"])
 
 
-
-def _counting_restorations(monkeypatch):
-    """planner.restore_feasibility wrapped: the list of the problems it is called on."""
+def _recorded_restorations(monkeypatch):
+    """planner.restore_feasibility wrapped: the list of its calls so far, each (problem,
+    max_nfev, evaluations used)."""
     from dynmanip_core import planner
     calls, original = [], planner.restore_feasibility
 
-    def counted(problem, z, **kw):
-        calls.append(problem)
-        return original(problem, z, **kw)
-    monkeypatch.setattr(planner, "restore_feasibility", counted)
+    def recorded(problem, z0, max_nfev=60, **kw):
+        z, nfev = original(problem, z0, max_nfev=max_nfev, **kw)
+        calls.append((problem, max_nfev, nfev))
+        return z, nfev
+    monkeypatch.setattr(planner, "restore_feasibility", recorded)
     return calls
 
 
@@ -972,7 +973,7 @@ def test_restore_first_false_skips_the_first_rounds_restoration_alone(monkeypatc
     problem = build("throw")
     z0 = initial_guesses(problem)[0][1]
     assert nlp_violation(problem, z0) > 1e-3  # a start SLSQP cannot finish in 1 iteration
-    calls = _counting_restorations(monkeypatch)
+    calls = _recorded_restorations(monkeypatch)
     solve_start(problem, z0, rounds=1)
     assert len(calls) == 1
     calls.clear()
@@ -980,7 +981,7 @@ def test_restore_first_false_skips_the_first_rounds_restoration_alone(monkeypatc
     assert calls == [] and run["iterations"] >= 1
     # a later round still restores, from where the first round's SLSQP ended
     run = solve_start(problem, z0, rounds=2, maxiter=1, restore_first=False)
-    assert calls == [problem] and run["iterations"] == 2
+    assert [c[0] for c in calls] == [problem] and run["iterations"] == 2
     calls.clear()
     solve_start(problem, z0, rounds=2, maxiter=1, restore=False)
     assert calls == []
@@ -996,11 +997,12 @@ def test_touchdown_restore_decides_whether_a_catchs_second_stage_restores(monkey
     problem, relaxed = make_problems(LIB.arm, LIB.objects[task.object], task,
                                      {"touchdown_restore": restore})
     z0 = initial_guesses(problem)[0][1]
-    calls = _counting_restorations(monkeypatch)
+    calls = _recorded_restorations(monkeypatch)
     run = run_start(problem, relaxed, 0, "shaped", z0)
     assert run["feasible"]
-    assert calls[0] is relaxed and relaxed in calls
-    assert (problem in calls) == restore
+    restored = [c[0] for c in calls]
+    assert restored[0] is relaxed and relaxed in restored
+    assert (problem in restored) == restore
 
 
 def test_the_throw_starts_its_second_stage_without_a_restoration():
@@ -1174,15 +1176,7 @@ def test_restore_rounds_and_max_nfev_come_from_the_planner_options(monkeypatch):
     # a start that never becomes feasible (the rolling throw's relaxed stage from start 1)
     # runs restore_rounds rounds, each restoration capped at restore_max_nfev evaluations;
     # solve_start's own rounds argument overrides the option
-    import dynmanip_core.planner as planner_module
-    calls = []
-    original = planner_module.restore_feasibility
-
-    def recorded(problem, z0, max_nfev=60, tol=None, **stall):
-        z, nfev = original(problem, z0, max_nfev=max_nfev, tol=tol, **stall)
-        calls.append((max_nfev, nfev))
-        return z, nfev
-    monkeypatch.setattr(planner_module, "restore_feasibility", recorded)
+    calls = _recorded_restorations(monkeypatch)
     task = LIB.tasks["rolling_throw"]
     for rounds, nfev in ((3, 7), (1, 25)):
         problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
@@ -1192,8 +1186,8 @@ def test_restore_rounds_and_max_nfev_come_from_the_planner_options(monkeypatch):
         run = solve_start(problem, initial_guesses(problem)[1][1])
         assert run["nlp_violation"] > 1e-6
         assert len(calls) == rounds
-        assert all(cap == nfev and used <= nfev for cap, used in calls)
-        assert any(used == nfev for _, used in calls)  # the cap is what stopped it
+        assert all(cap == nfev and used <= nfev for _, cap, used in calls)
+        assert any(used == nfev for _, _, used in calls)  # the cap is what stopped it
     calls.clear()
     solve_start(problem, initial_guesses(problem)[1][1], rounds=2)
     assert len(calls) == 2
