@@ -326,9 +326,8 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     times.  Without a feasible iterate in hand, a round whose restoration ends where the
     previous round's did (within ``REPEAT_TOL`` of each variable's range) with a violation
     less than ``stall_violation`` (relative) lower ends the start: its SLSQP run would
-    repeat the last one.  ``give_up(z)``, if given, is asked
-    after each SLSQP run that ends infeasible with no feasible iterate in hand: True ends
-    the start there.
+    repeat the last one.  ``give_up(z)``, if given, is asked after each SLSQP run that
+    ends infeasible with no feasible iterate in hand: True ends the start there.
 
     SLSQP's iterates are watched: the best one that satisfies every NLP constraint (within
     ``feasible_tol``) is kept, as CFSQP keeps feasible iterates, so a run that wanders off

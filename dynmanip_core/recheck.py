@@ -163,7 +163,7 @@ def recheck(problem, z, density: int = 4) -> dict:
         # constraint: violated without bound, so that it is named among the violations
         viol = float(viol)
         checks.append({"constraint": name,
-                       "violation": max(viol, 0.0) if viol == viol else math.inf,
+                       "violation": math.inf if math.isnan(viol) else max(viol, 0.0),
                        "unit": unit, "tolerance": TOLERANCES[unit]})
 
     def arm_state(t):
