@@ -45,7 +45,9 @@ tasks:
   # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
   # random start after the shaped guesses, not 4: its plan comes from its third shaped
   # guess, its random starts end at mu 0.99 to 1.56, and with 1 all 10 robustness runs
-  # planned at the mu they had with 4, to the last bit.
+  # planned at the mu they had with 4, to the last bit.  It starts from one shaped guess,
+  # sweep_long (the longest sweep), not all three: the other two end feasible at mu 1.47
+  # and 1.44 in all 10 runs and never won, and the plan is the same to the last bit.
   snatch:
     description: snatch the block off a table onto the palm (rg)
     object: block
@@ -54,7 +56,7 @@ tasks:
     samples: 30
     objective: min_mu
     mu_max: 3.0
-    planner: {slsqp: numba, random_starts: 1}
+    planner: {slsqp: numba, random_starts: 1, guesses: [sweep_long]}
     initial:
       theta: -1.5707963267948966
       dtheta: 0.0
@@ -166,7 +168,11 @@ tasks:
   # 28 samples gave 0, 0, 9, 3 and 0 of 10 within 2 %, 20 gave 7.
   # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
   # random start after the shaped guesses, not 4: its random starts 2 to 4 never won, and
-  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.
+  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.  It
+  # starts from one shaped guess, windback (the arm wound back, then whipped up), not all
+  # four: in the 10 robustness runs windback won every time, the other three were feasible
+  # once in 30 (at mu 1.077) and took 58 % of the time, and the plan is the same to the
+  # last bit.
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube
@@ -181,7 +187,7 @@ tasks:
       contact: {surface: top, s: 0.80, edge: 0}
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, restore_max_nfev: 200, restore_stall_iterations: 20,
-              stall_iterations: 20, random_starts: 1}
+              stall_iterations: 20, random_starts: 1, guesses: [windback]}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -3.141592653589793}
     limits:
@@ -267,7 +273,10 @@ tasks:
   # (before the ramp) at mu 1.58 to 1.98.
   # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
   # random start after the shaped guesses, not 4: its random starts 2 to 4 never won, and
-  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.
+  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.  It
+  # starts from one shaped guess, windup, not all four: windup won 5 of the 10 robustness
+  # runs and the retry batch's random start the other 5; the other three guesses were
+  # never feasible, and the plan is the same to the last bit.
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block
@@ -282,7 +291,8 @@ tasks:
       contact: {surface: top, s: 0.85, edge: 0}
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25,
-              restore_rounds: 4, handover_ramp: 3, roll_substeps: 8, random_starts: 1}
+              restore_rounds: 4, handover_ramp: 3, roll_substeps: 8, random_starts: 1,
+              guesses: [windup]}
     limits:
       theta_end: [-0.3, 0.3]
       durations:
@@ -303,7 +313,10 @@ tasks:
   # it (README "Known gaps"), and 11 knots plan at mu 0.732.
   # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
   # random start after the shaped guesses, not 4: its random starts 2 to 4 never won, and
-  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.
+  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.  It
+  # starts from the shaped guess windback alone, as the rolling throw does: windback won
+  # all 10 runs, the other three were never feasible, and the plan is the same to the
+  # last bit.
   demo_rolling_throw:
     description: "demo: rolling throw of the block, half a turn, landing in place (grf)"
     object: block
@@ -320,7 +333,7 @@ tasks:
     goal:
       catch: {theta: 0.0, surface: top, vertex: 3, s: 0.926, psi: -4.71238898038469}
     planner: {restore_max_nfev: 200, restore_stall_iterations: 20, slsqp: numba,
-              random_starts: 1}
+              random_starts: 1, guesses: [windback]}
     limits:
       durations:
         g1: [0.1, 1.5]

@@ -649,8 +649,11 @@ def _task(src, key, name, value, arm, objects) -> Task:
         kw["obstacles"] = _obstacles(src, _join(key, "obstacles"), raw["obstacles"])
     if "planner" in raw:
         kw["planner"] = _planner_options(src, _join(key, "planner"), raw["planner"])
-    from .problem import PLANNER_DEFAULTS
+    from .problem import PLANNER_DEFAULTS, guesses_problem
     given = dict(kw.get("planner", ()))
+    problem = guesses_problem(phases, given.get("guesses"))
+    if problem is not None:
+        raise src.error(_join(key, "planner.guesses"), problem)
     fraction = given.get("torque_fraction", PLANNER_DEFAULTS["torque_fraction"])
     motor = arm.motor
     if fraction * motor.peak_torque <= motor.coulomb:
@@ -851,6 +854,17 @@ def _planner_option(src, key, name, value):
         return _known(src, key, value, dict.fromkeys(rule[1]), what)
     if kind == "int":
         return _integer(src, key, value, minimum=rule[1])
+    if kind == "names_or_none":
+        if value is None:
+            return None
+        if not isinstance(value, (list, tuple)) or not value \
+                or not all(isinstance(v, str) and v for v in value):
+            raise src.error(key, f"expected a non-empty list of names or null (all), got "
+                                 f"{_type_name(value)}")
+        repeated = sorted({v for v in value if list(value).count(v) > 1})
+        if repeated:
+            raise src.error(key, f"{', '.join(repr(v) for v in repeated)} named more than once")
+        return tuple(value)
     if kind == "real_or_none":
         if value is None:
             return None

@@ -25,7 +25,7 @@ from .kinematics import point_acceleration, point_position, point_velocity
 from .model import GRAVITY, Carry, Contact, Library, Sequence, Task, rot
 from .motor import inverse_dynamics, object_torque
 from .plan import ArmTrajectory, ObjectTrajectory, Plan, grid_with_steps
-from .problem import ManipulationProblem, settle_angle
+from .problem import SHAPED_GUESSES, ManipulationProblem, guess_family, settle_angle
 from .recheck import recheck
 from .roll import RollGeometry, integrate_roll, roll_dynamics
 from .slsqp import minimize_slsqp
@@ -177,7 +177,10 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
     each clipped to the NLP's bounds (as the feasibility restoration that begins a start
     would clip it).  A start equal to an earlier one there is dropped: it would repeat that
     start's run to the last bit (the snatch's random walks 2 and 4 both fall below the
-    table's joint limit and clip to the same knots)."""
+    table's joint limit and clip to the same knots).  The shaped guesses are those of
+    :data:`~dynmanip_core.problem.SHAPED_GUESSES` for the task's phases, in its order, or
+    of them those that the problem's planner option ``guesses`` names; the random ones
+    do not depend on which (the same seeded draws either way)."""
     task = problem.task
     K = problem.K
     durs = {}
@@ -190,27 +193,27 @@ def initial_guesses(problem: ManipulationProblem, n_random: int = 4, seed: int =
     T = sum(durs[k] for k in problem.contact_phases)
     spline = problem.spline
     x = np.linspace(0.0, 1.0, K)
-    shapes = []
-    ph = task.phases
-    if ph in ("gf", "grf", "rgf"):
-        # swing through the release: wind back, then accelerate forwards
-        shapes.append(0.8 * x ** 2)
-        shapes.append(-0.3 * np.sin(np.pi * x) + 0.9 * x ** 3)
-        shapes.append(0.6 * np.sin(np.pi * x))
-        shapes.append(-0.6 * x ** 2)
-    elif ph.startswith("r"):
-        # a snatch: accelerate hard into the object from rest, then come to rest
-        for a, delta in ((10.0, 0.8), (8.0, 0.7), (12.0, 0.9)):
-            shapes.append(("profile", _rest_to_rest(a, delta)))
-    elif "r" in ph:
-        # wind up, then swing (the roll task's windup)
-        shapes.append(-0.3 * np.sin(np.pi * x))
-        shapes.append(0.3 * np.sin(np.pi * x))
-        shapes.append(-0.4 * np.sin(2 * np.pi * x))
-        shapes.append(0.5 * x)
+    family = guess_family(task.phases)
+    if family == "flight":
+        # swing through the release: forwards, with a pump (back, then forwards), up and
+        # back, or wound back
+        named = {"swing": 0.8 * x ** 2, "pump": -0.3 * np.sin(np.pi * x) + 0.9 * x ** 3,
+                 "arc": 0.6 * np.sin(np.pi * x), "windback": -0.6 * x ** 2}
+    elif family == "snatch":
+        # accelerate hard into the object from rest, then come to rest: (initial
+        # acceleration parameter, sweep in rad)
+        named = {name: ("profile", _rest_to_rest(a, delta)) for name, (a, delta) in
+                 (("sweep_medium", (10.0, 0.8)), ("sweep_short", (8.0, 0.7)),
+                  ("sweep_long", (12.0, 0.9)))}
+    elif family == "roll":
+        # wind up, then swing (the roll task's windup), its mirror, a double wave, a ramp
+        named = {"windup": -0.3 * np.sin(np.pi * x), "lift": 0.3 * np.sin(np.pi * x),
+                 "wave": -0.4 * np.sin(2 * np.pi * x), "ramp": 0.5 * x}
     else:
-        shapes.append(np.zeros(K))
-        shapes.append(0.2 * np.sin(np.pi * x))
+        named = {"still": np.zeros(K), "arc": 0.2 * np.sin(np.pi * x)}
+    chosen = problem.opts["guesses"]
+    shapes = [named[name] for name in SHAPED_GUESSES[family]
+              if chosen is None or name in chosen]
     rng = np.random.default_rng(seed)
     for _ in range(n_random):
         shapes.append(np.cumsum(rng.normal(0.0, 0.15, K)))

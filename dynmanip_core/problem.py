@@ -105,6 +105,9 @@ PLANNER_DEFAULTS = {
     "random_starts": 4,  # seeded random starts after the task-shaped guesses (a request's
     #                      n_random, where given, overrides it); docs/design-notes.md,
     #                      "Random starts per task"
+    "guesses": None,  # the shaped guesses a multi-start begins with, by name (None: every
+    #                   one of the task's kind, SHAPED_GUESSES); docs/design-notes.md,
+    #                   "Random starts per task"
     "retry_batches": 1,  # when no start of a multi-start is feasible, up to this many more
     #                      batches of random_starts random starts each (the next draws of
     #                      the same seeded stream), until one is (0: none)
@@ -132,7 +135,8 @@ PLANNER_DEFAULTS = {
 # for a task's `planner:` in tasks.yaml, `dynmanip plan --option` and check_options (all
 # checked by dynmanip_core.config.check_planner_option).  ("real", lo, hi, lo_open, hi_open):
 # a finite number in that interval (hi inf: no upper bound); ("int", minimum); ("bool",);
-# ("choice", values); ("real_or_none", ...): a number as "real", or None.
+# ("choice", values); ("real_or_none", ...): a number as "real", or None; ("names_or_none",):
+# a non-empty list of distinct strings, or None.
 PLANNER_RANGES = {
     # tau_lim = torque_fraction peak - coulomb, vmax = speed_fraction max_speed, the catch's
     # brake A = brake_fraction peak / J: a fraction of a limit, above 0 (0 allows no motion,
@@ -164,6 +168,7 @@ PLANNER_RANGES = {
     "ftol": ("real", 0.0, np.inf, True, True),
     "stall_iterations": ("int", 1),
     "random_starts": ("int", 0),
+    "guesses": ("names_or_none",),  # a non-empty list of distinct names, or None: all
     "retry_batches": ("int", 0),
     "stall_ftol": ("real", 0.0, np.inf, False, True),  # relative
     # "fell by less than this fraction": 1 or more would call every run stalled
@@ -340,6 +345,38 @@ def _rot_c(a):
 
 SUPPORTED_PHASES = ("g", "rg", "gf", "grg", "grf", "rgf")
 
+# The guesses shaped for each kind of task, by name, in the order planner.initial_guesses
+# makes them (its docstring says what each is); a task's planner option ``guesses`` names
+# those its multi-start begins with (None: all of them)
+SHAPED_GUESSES = {
+    "flight": ("swing", "pump", "arc", "windback"),  # gf, grf, rgf: swing through a release
+    "snatch": ("sweep_medium", "sweep_short", "sweep_long"),  # rg: from rest into the object
+    "roll": ("windup", "lift", "wave", "ramp"),  # grg: wind up, then swing
+    "grasp": ("still", "arc"),  # g
+}
+
+
+def guess_family(phases: str) -> str:
+    """The key of :data:`SHAPED_GUESSES` whose guesses a task of these phases starts from."""
+    if phases.endswith("f"):
+        return "flight"
+    if phases.startswith("r"):
+        return "snatch"
+    return "roll" if "r" in phases else "grasp"
+
+
+def guesses_problem(phases: str, names) -> str | None:
+    """Why planner option ``guesses`` (``names``: None, or guess names) does not fit a task
+    of these phases, or None."""
+    if names is None:
+        return None
+    family = SHAPED_GUESSES[guess_family(phases)]
+    unknown = [name for name in names if name not in family]
+    if unknown:
+        return (f"{', '.join(repr(n) for n in unknown)} is not a shaped guess of a task with "
+                f"phases {phases!r}; its guesses: {', '.join(family)}")
+    return None
+
 
 def parse_phases(phases: str):
     """Phase keys of a phase string: 'grg' -> (['g1', 'roll', 'g2'], False);
@@ -458,6 +495,9 @@ class ManipulationProblem:
             raise ValueError(f"task {task.name!r}: samples must be an integer >= 2 per "
                              f"phase, got {task.samples!r}")
         self.contact_phases, self.has_flight = parse_phases(task.phases)
+        problem = guesses_problem(task.phases, self.opts["guesses"])
+        if problem is not None:
+            raise ValueError(f"task {task.name!r}: planner option guesses: {problem}")
         self.phase_keys = self.contact_phases + (["flight"] if self.has_flight else [])
         self.p = task.samples
         rows = int(self.opts["roll_rows_per_sample"])

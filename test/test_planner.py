@@ -61,6 +61,16 @@ def build(task, lib=LIB):
     return ManipulationProblem(lib.arm, lib.objects[task.object], task).add_defaults()
 
 
+def guess(task, name, options=None):
+    """The start that ``task``'s (a Task or a task name) shaped guess ``name`` gives, whichever
+    guesses its planner option ``guesses`` keeps (its NLP built with ``options``)."""
+    if isinstance(task, str):
+        task = LIB.tasks[task]
+    problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
+                                  {**(options or {}), "guesses": [name]})
+    return initial_guesses(problem, n_random=0)[0][1]
+
+
 # ------------------------------------------------------------------------------ Jacobians
 
 def design_points(problem):
@@ -352,19 +362,21 @@ def test_the_tip_margin_falls_linearly_to_zero_at_a_handover(ramp):
 
 def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 4 rounds per
-    # start and its one random start), the paper's rolling throw for the exact onset alone
-    # (beside its restorations' 200 evaluations, its stall window and its one random
-    # start); the other paper tasks for neither
+    # start, its one random start and its one guess), the paper's rolling throw for the
+    # exact onset alone (beside its restorations' 200 evaluations, its stall window, its
+    # one random start and its one guess); the other paper tasks for neither
     assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 4,
                                                     "handover_ramp": 3, "roll_substeps": 8,
-                                                    "random_starts": 1}
+                                                    "random_starts": 1,
+                                                    "guesses": ("windup",)}
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
     assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True,
                                                         "restore_max_nfev": 200,
                                                         "restore_stall_iterations": 20,
                                                         "stall_iterations": 20,
-                                                        "random_starts": 1}
+                                                        "random_starts": 1,
+                                                        "guesses": ("windback",)}
     names = {b.name for b in build("rolling_throw").blocks}
     assert "roll_onset" in names and "roll_min_rate" not in names
     for t in ("snatch", "throw", "roll"):
@@ -851,8 +863,10 @@ def test_starts_are_within_bounds_and_distinct(task):
 
 def test_a_start_that_clips_onto_an_earlier_one_is_dropped():
     # the snatch's second and fourth random walks both fall below the table's joint limit
-    # and clip to the same knots: one start of 7 goes
-    problem = build("snatch")
+    # and clip to the same knots: one start of 7 goes (with all three shaped guesses; the
+    # snatch's config keeps one)
+    task = LIB.tasks["snatch"]
+    problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task, {"guesses": None})
     starts = initial_guesses(problem)
     assert [kind for kind, _ in starts] == ["shaped"] * 3 + ["random"] * 3
     assert len(initial_guesses(problem, n_random=0)) == 3
@@ -881,12 +895,12 @@ def test_a_stalled_feasible_run_ends_with_its_best_point():
 
 
 def test_a_stalled_infeasible_run_goes_on_to_the_next_round():
-    # the rolling throw's relaxed stage from start 1: SLSQP's first round makes no headway
-    # on the violation; the stall ends it, the restoration and a second round follow
+    # the rolling throw's relaxed stage from its guess pump: SLSQP's first round makes no
+    # headway on the violation; the stall ends it, the restoration and a second round follow
     task = rolling_throw_30()
     problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
                                   {"catch_impact": False}).add_defaults()
-    z0 = initial_guesses(problem)[1][1]
+    z0 = guess(task, "pump")
     run = solve_start(problem, z0, rounds=1)
     assert run["status"] == 10 and "least constraint violation" in run["message"]
     assert run["iterations"] == problem.opts["stall_iterations"] == 20  # the task's window
@@ -930,6 +944,55 @@ def test_a_tasks_random_starts_option_sets_its_random_starts_and_n_random_overri
     assert [r["kind"] for r in plan_task(LIB, task).solver["runs"]] == shaped + ["random"] * 2
 
 
+def test_the_guesses_option_keeps_the_named_shaped_guesses_and_the_random_starts():
+    # the named guesses in their kind's order (SHAPED_GUESSES), each the start it is among
+    # all of them; the random starts follow, the same seeded draws
+    from dynmanip_core.problem import SHAPED_GUESSES
+    task = LIB.tasks["roll"]
+    assert SHAPED_GUESSES["roll"] == ("windup", "lift", "wave", "ramp")
+
+    def starts(names):
+        problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
+                                      {"guesses": names})
+        return initial_guesses(problem, n_random=2)
+    every = starts(None)
+    assert [k for k, _ in every] == ["shaped"] * 4 + ["random"] * 2
+    some = starts(["ramp", "lift"])
+    assert [k for k, _ in some] == ["shaped"] * 2 + ["random"] * 2
+    for (_, z), (_, want) in zip(some, [every[1], every[3], every[4], every[5]]):
+        assert np.array_equal(z, want)
+    assert np.array_equal(guess(task, "wave"), every[2][1])
+
+
+def test_a_guess_of_another_kind_is_refused_by_the_problem():
+    # a request's options over the task's own (the CLI's --option, a ROS request): the
+    # names are checked against the task's phases where the NLP is set up
+    from dynmanip_core.planner import check_task_setup
+    with pytest.raises(ValueError, match=r"task 'rolling_throw': planner option guesses: "
+                                         r"'windup' is not a shaped guess of a task with "
+                                         r"phases 'grf'; its guesses: swing, pump, arc, "
+                                         r"windback"):
+        check_task_setup(LIB, LIB.tasks["rolling_throw"], {"guesses": ["windup"]})
+    with pytest.raises(ValueError, match=r"planner option guesses: expected a non-empty list"):
+        check_task_setup(LIB, LIB.tasks["carry"], {"guesses": "arc"})
+
+
+def test_the_shipped_guesses_and_a_plan_the_same_from_one_guess_as_from_all():
+    # the tasks whose other guesses never won (docs/design-notes.md, "Random starts per
+    # task") start from one; a start's run does not depend on the others, so the snatch
+    # plans to the last bit as it does from all three of its guesses
+    shipped = {name: dict(t.planner).get("guesses") for name, t in LIB.tasks.items()}
+    assert {k: v for k, v in shipped.items() if v is not None} == {
+        "snatch": ("sweep_long",), "rolling_throw": ("windback",),
+        "demo_roll": ("windup",), "demo_rolling_throw": ("windback",)}
+    one = plan(LIB, "snatch", cache=False)
+    every = plan(LIB, "snatch", cache=False, options={"guesses": None})
+    assert one.success and every.success
+    assert (one.solver["starts"], every.solver["starts"]) == (2, 4)
+    assert one.solver["best_start"] == 0 and every.solver["best_start"] == 2
+    assert one.mu == every.mu and np.array_equal(one.arm.theta, every.arm.theta)
+
+
 def test_retry_batches_draw_the_tasks_own_random_starts():
     # with n_random not given, a retry batch is random_starts random starts, as the first
     p = plan(LIB, "throw", {"goal.surface": "top", "goal.s": 0.05}, cache=False,
@@ -940,12 +1003,12 @@ def test_retry_batches_draw_the_tasks_own_random_starts():
 
 
 def test_a_first_stage_stuck_at_mu_max_ends_its_start():
-    # the rolling throw's first shaped start: its relaxed stage (no touchdown rows) ends
+    # the rolling throw's guess swing: its relaxed stage (no touchdown rows) ends
     # infeasible with mu at mu_max 3.0, so the whole problem is not tried from there
     from dynmanip_core.planner import make_problems, run_start
     task = rolling_throw_30()
     problem, relaxed = make_problems(LIB.arm, LIB.objects[task.object], task, None)
-    z0 = initial_guesses(problem)[0][1]
+    z0 = guess(task, "swing")
     run = run_start(problem, relaxed, 0, "shaped", z0)
     assert run["status"] == 11 and "at mu_max 3" in run["message"]
     assert run["mu"] == pytest.approx(task.mu_max) and not run["feasible"]
@@ -1173,7 +1236,8 @@ def test_cli_summary_names_a_sequences_worst_checked_step():
 
 
 def test_restore_rounds_and_max_nfev_come_from_the_planner_options(monkeypatch):
-    # a start that never becomes feasible (the rolling throw's relaxed stage from start 1)
+    # a start that never becomes feasible (the rolling throw's relaxed stage from its
+    # guess pump)
     # runs restore_rounds rounds, each restoration capped at restore_max_nfev evaluations;
     # solve_start's own rounds argument overrides the option
     calls = _recorded_restorations(monkeypatch)
@@ -1183,24 +1247,24 @@ def test_restore_rounds_and_max_nfev_come_from_the_planner_options(monkeypatch):
                                       {"catch_impact": False, "restore_rounds": rounds,
                                        "restore_max_nfev": nfev}).add_defaults()
         calls.clear()
-        run = solve_start(problem, initial_guesses(problem)[1][1])
+        run = solve_start(problem, guess(task, "pump"))
         assert run["nlp_violation"] > 1e-6
         assert len(calls) == rounds
         assert all(cap == nfev and used <= nfev for _, cap, used in calls)
         assert any(used == nfev for _, _, used in calls)  # the cap is what stopped it
     calls.clear()
-    solve_start(problem, initial_guesses(problem)[1][1], rounds=2)
+    solve_start(problem, guess(task, "pump"), rounds=2)
     assert len(calls) == 2
 
 
 def test_a_stalled_restoration_ends_early():
-    # the rolling throw's relaxed stage from start 0: its least squares reaches a plateau
-    # (cost about 1.4e-2) within some 40 steps and would spend the rest of 200 evaluations
-    # there; with restore_stall_iterations 20 it ends on the plateau, no worse
+    # the rolling throw's relaxed stage from its guess swing: its least squares reaches a
+    # plateau (cost about 1.4e-2) within some 40 steps and would spend the rest of 200
+    # evaluations there; with restore_stall_iterations 20 it ends on the plateau, no worse
     task = rolling_throw_30()
     problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
                                   {"catch_impact": False}).add_defaults()
-    z0 = initial_guesses(problem)[0][1]
+    z0 = guess(task, "swing")
     z_full, n_full = restore_feasibility(problem, z0, max_nfev=200)
     z_stop, n_stop = restore_feasibility(problem, z0, max_nfev=200, stall=20,
                                          stall_fraction=0.01)
@@ -1282,14 +1346,14 @@ def test_snatch_linearisations_are_consistent():
 
 
 def test_a_round_that_would_repeat_the_last_ends_the_start(monkeypatch):
-    """demo_roll's third start sits at an infeasible stationary point of the restoration
+    """demo_roll's guess wave sits at an infeasible stationary point of the restoration
     after its first round: the second round's restoration ends where the first's did, and
     its SLSQP would only repeat the first's.  The start ends there (status 10), where it
     would have ended after all four rounds, with fewer evaluations."""
     import dynmanip_core.planner as planner_module
     problem = build("demo_roll")  # its planner options: 4 rounds
     assert problem.opts["restore_rounds"] == 4
-    z0 = initial_guesses(problem)[2][1]
+    z0 = guess("demo_roll", "wave")
     ev0 = problem.n_evaluations
     short = solve_start(problem, z0)
     n_short = problem.n_evaluations - ev0
@@ -1304,12 +1368,12 @@ def test_a_round_that_would_repeat_the_last_ends_the_start(monkeypatch):
 
 
 def test_a_first_stage_at_mu_max_ends_after_the_round_that_put_it_there():
-    """The demo's rolling throw's first start: its first stage's first round ends
+    """The demo's rolling throw's guess swing: its first stage's first round ends
     infeasible with mu at mu_max, and so does the second round, which run_start no longer
     runs: the start ends after one round (status 11), where two left it."""
     t = LIB.tasks["demo_rolling_throw"]
     problem, relaxed = make_problems(LIB.arm, LIB.objects[t.object], t, None)
-    z0 = initial_guesses(relaxed)[0][1]
+    z0 = guess(t, "swing")
     mu_max = relaxed.task.mu_max
     ev0 = relaxed.n_evaluations
     both = solve_start(relaxed, z0)  # every round

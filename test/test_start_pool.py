@@ -61,11 +61,12 @@ def test_bad_workers_are_refused_by_name(library, bad):
 
 
 def _jobs(library, name="throw", options=None, overrides=None):
-    """The pool's jobs for the first two starts of task ``name`` (its fields replaced by
-    ``overrides``, as ``plan`` takes them)."""
+    """The pool's jobs for the first two shaped guesses of task ``name`` (its fields
+    replaced by ``overrides``, as ``plan`` takes them), of all its kind's guesses (the
+    rolling throw's config keeps one)."""
     task = apply_overrides(library.tasks[name], overrides)
     obj = library.objects[task.object]
-    problem, _ = make_problems(library.arm, obj, task, None)
+    problem, _ = make_problems(library.arm, obj, task, {"guesses": None})
     spec = pickle.dumps((library.arm, obj, task, options))
     return [(spec, i, kind, z0) for i, (kind, z0) in
             enumerate(initial_guesses(problem, n_random=0)[:2])]

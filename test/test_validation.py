@@ -148,6 +148,13 @@ OUT_OF_RANGE = [
     ("roll_rows_per_sample", 3, r"3 does not divide roll_substeps 4"),
     ("roll_substeps", 0, r"must be at least 1, got 0"),
     ("maxiter", 0, r"must be at least 1, got 0"),
+    ("guesses", [], r"expected a non-empty list of names or null \(all\), got list"),
+    ("guesses", "still", r"expected a non-empty list of names or null \(all\), got str"),
+    ("guesses", ["still", 1], r"expected a non-empty list of names"),
+    ("guesses", ["arc", "arc"], r"'arc' named more than once"),
+    # the carry (phases g) has the guesses still and arc
+    ("guesses", ["windback"], r"'windback' is not a shaped guess of a task with phases 'g'; "
+                              r"its guesses: still, arc"),
 ]
 
 
@@ -169,6 +176,15 @@ def test_planner_option_at_the_edge_of_its_range_loads(tmp_path, name, value):
     docs = shipped_docs()
     tasks(docs)["carry"]["planner"] = {name: value}
     assert dict(loads(tmp_path, docs).tasks["carry"].planner) == {name: value}
+
+
+@pytest.mark.parametrize("task,names", [("carry", ["arc"]), ("carry", ["arc", "still"]),
+                                        ("roll", ["ramp", "windup"]), ("throw", None)])
+def test_a_tasks_guesses_of_its_own_kind_load(tmp_path, task, names):
+    docs = shipped_docs()
+    tasks(docs)[task]["planner"] = {"guesses": names}
+    got = dict(loads(tmp_path, docs).tasks[task].planner)["guesses"]
+    assert got == (None if names is None else tuple(names))
 
 
 def test_roll_rows_may_divide_the_tasks_own_substeps(tmp_path):
