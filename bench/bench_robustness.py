@@ -14,7 +14,10 @@ their mu (min, median, max), their feasible starts and their times.  For the rol
 also counts the plans whose mu is within 2 % of the geometric bound 1.0 (issue 3).
 
 The starts are perturbed by wrapping ``dynmanip_core.planner.initial_guesses`` (clipped to the
-bounds again afterwards).  Runs go to ``--processes`` worker processes (default 2), each
+bounds again afterwards).  Each start's noise is seeded by the run's number and by the start
+itself (its unperturbed design vector), not by its place among the task's starts: a start gets
+the same noise whichever other starts the task runs, so two start sets (planner options
+``guesses``, ``random_starts``) compare run by run.  Runs go to ``--processes`` worker processes (default 2), each
 planning with one start worker; ``--config`` plans from another config folder (to compare
 settings).  Prints progress lines to stderr and the Markdown report to
 stdout; ``--write FILE`` replaces the robustness section of FILE (between
@@ -25,6 +28,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import datetime
+import hashlib
 import json
 import statistics
 import sys
@@ -56,10 +60,13 @@ def _run(job):
         starts = original(problem, n_random=n_random, seed=seed)
         if k == 0:
             return starts
-        rng = np.random.default_rng(1000 + k)
         lo, hi = np.array(problem.bounds(), dtype=float).T
-        return [(kind, np.clip(z * (1.0 + eps * rng.standard_normal(z.size)), lo, hi))
-                for kind, z in starts]
+        out = []
+        for kind, z in starts:  # seeded by the run and by the start itself
+            key = hashlib.sha1(np.ascontiguousarray(z, dtype=float).tobytes()).digest()
+            rng = np.random.default_rng([1000 + k, int.from_bytes(key[:8], "little")])
+            out.append((kind, np.clip(z * (1.0 + eps * rng.standard_normal(z.size)), lo, hi)))
+        return out
     planner.initial_guesses = perturbed
     t0 = time.perf_counter()
     p = planner.plan(load_library(config), name, cache=False)
@@ -78,7 +85,8 @@ def _run(job):
 def report(runs, tasks, n_pert, eps) -> str:
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     lines = [f"Measured {now}: each task planned as configured and {n_pert} times with its "
-             f"starts scaled by (1 + {eps:g} N(0, 1)) per entry (seeded).", "",
+             f"starts scaled by (1 + {eps:g} N(0, 1)) per entry (seeded by the run and "
+             f"by the start itself).", "",
              "| task | plans found | mu min / median / max | as configured | "
              "objective min / median / max | feasible starts (median) | time median |",
              "|---|---|---|---|---|---|---|"]

@@ -170,9 +170,12 @@ tasks:
   # random start after the shaped guesses, not 4: its random starts 2 to 4 never won, and
   # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.  It
   # starts from one shaped guess, windback (the arm wound back, then whipped up), not all
-  # four: in the 10 robustness runs windback won every time, the other three were feasible
-  # once in 30 (at mu 1.077) and took 58 % of the time, and the plan is the same to the
-  # last bit.
+  # four: in the 10 robustness runs windback won every run that planned, the other three
+  # were feasible 3 times in 30 (at mu 1.08 to 1.09) and took 58 % of the time, and the
+  # plan is the same to the last bit.  Up to 3 retry batches (each a random start and a jittered copy of
+  # windback), not 1: windback fails in about 1 run in 5 with its last bits perturbed,
+  # and a copy of it 1e-3 off plans in about 2 of 3 (10 of 10 robustness runs with 3
+  # batches, 9 with 1, 8 with random starts alone).
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube
@@ -187,7 +190,7 @@ tasks:
       contact: {surface: top, s: 0.80, edge: 0}
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, restore_max_nfev: 200, restore_stall_iterations: 20,
-              stall_iterations: 20, random_starts: 1, guesses: [windback]}
+              stall_iterations: 20, random_starts: 1, guesses: [windback], retry_batches: 3}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -3.141592653589793}
     limits:
@@ -276,7 +279,8 @@ tasks:
   # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.  It
   # starts from one shaped guess, windup, not all four: windup won 5 of the 10 robustness
   # runs and the retry batch's random start the other 5; the other three guesses were
-  # never feasible, and the plan is the same to the last bit.
+  # never feasible, and the plan is the same to the last bit.  Up to 3 retry batches, not
+  # 1, as the rolling throw: 9 of 10 robustness runs plan with 3, 8 with 1.
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block
@@ -292,7 +296,7 @@ tasks:
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25,
               restore_rounds: 4, handover_ramp: 3, roll_substeps: 8, random_starts: 1,
-              guesses: [windup]}
+              guesses: [windup], retry_batches: 3}
     limits:
       theta_end: [-0.3, 0.3]
       durations:

@@ -671,22 +671,44 @@ class _MultiStart:
         # the request's count, or the task's own (planner option random_starts)
         self.n_random = self.problem.opts["random_starts"] if n_random is None else n_random
         self.starts = initial_guesses(self.problem, n_random=self.n_random)
+        self.drawn = len(self.starts)  # of initial_guesses' starts (shaped, then random)
         self.pending = list(range(len(self.starts)))  # starts not yet solved
         self.runs = []
         self.batches = 1
 
     def retry(self, retry_batches: int):
-        """While no start is feasible, up to ``retry_batches`` more batches of
-        ``self.n_random`` random starts (the next draws of the same seeded stream), pending."""
+        """While no start is feasible, up to ``retry_batches`` more batches, pending: each
+        ``self.n_random`` random starts (the next draws of the same seeded stream), then a
+        jittered copy of each shaped guess (:func:`jittered`, planner option
+        ``retry_jitter``; none if 0)."""
         self.pending = []
-        if any(r["feasible"] for r in self.runs) or self.n_random == 0 \
-                or self.batches > retry_batches:
+        jitter = self.problem.opts["retry_jitter"]
+        if any(r["feasible"] for r in self.runs) or self.batches > retry_batches \
+                or (self.n_random == 0 and jitter == 0):
             return
         more = initial_guesses(self.problem,
-                               n_random=self.n_random * (self.batches + 1))[len(self.starts):]
+                               n_random=self.n_random * (self.batches + 1))[self.drawn:]
+        self.drawn += len(more)
+        if jitter > 0:
+            more += jittered(self.problem, [z for kind, z in self.starts if kind == "shaped"],
+                             jitter, self.batches)
         self.pending = list(range(len(self.starts), len(self.starts) + len(more)))
         self.starts += more
         self.batches += 1
+
+
+def jittered(problem: ManipulationProblem, starts, jitter: float, batch: int) -> list:
+    """Starts near the given ones (a retry batch's copies of the shaped guesses): each
+    entry of start i scaled by (1 + jitter N(0, 1)), seeded by (batch, i), and clipped to
+    the NLP's bounds.  SQP from the task-shaped guesses is sensitive enough that a start a
+    little off one that failed often plans (docs/design-notes.md, "Robust SQP")."""
+    lo, hi = np.array(problem.bounds(), dtype=float).T
+    out = []
+    for i, z in enumerate(starts):
+        rng = np.random.default_rng((batch, i))
+        out.append(("jittered", np.clip(z * (1.0 + jitter * rng.standard_normal(z.size)),
+                                        lo, hi)))
+    return out
 
 
 def _plan_tasks(library, tasks, progress, n_random, options, workers) -> list[Plan]:

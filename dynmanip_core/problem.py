@@ -110,7 +110,10 @@ PLANNER_DEFAULTS = {
     #                   "Random starts per task"
     "retry_batches": 1,  # when no start of a multi-start is feasible, up to this many more
     #                      batches of random_starts random starts each (the next draws of
-    #                      the same seeded stream), until one is (0: none)
+    #                      the same seeded stream) and a jittered copy of each shaped
+    #                      guess, until one is (0: none)
+    "retry_jitter": 1e-3,  # a retry batch's copies of the shaped guesses: each entry scaled
+    #                        by (1 + this N(0, 1)), seeded (0: no copies)
     "stall_ftol": 1e-6,
     "stall_violation": 0.01,
     "restore_rounds": 2,  # rounds of a start: restoration then SLSQP, again from where an
@@ -170,6 +173,7 @@ PLANNER_RANGES = {
     "random_starts": ("int", 0),
     "guesses": ("names_or_none",),  # a non-empty list of distinct names, or None: all
     "retry_batches": ("int", 0),
+    "retry_jitter": ("real", 0.0, np.inf, False, True),  # relative, 0: no jittered copies
     "stall_ftol": ("real", 0.0, np.inf, False, True),  # relative
     # "fell by less than this fraction": 1 or more would call every run stalled
     "stall_violation": ("real", 0.0, 1.0, False, True),

@@ -362,13 +362,15 @@ def test_the_tip_margin_falls_linearly_to_zero_at_a_handover(ramp):
 
 def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 4 rounds per
-    # start, its one random start and its one guess), the paper's rolling throw for the
-    # exact onset alone (beside its restorations' 200 evaluations, its stall window, its
-    # one random start and its one guess); the other paper tasks for neither
+    # start, its one random start, its one guess and its 3 retry batches), the paper's
+    # rolling throw for the exact onset alone (beside its restorations' 200 evaluations, its
+    # stall window, its one random start, its one guess and its 3 retry batches); the other
+    # paper tasks for neither
     assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 4,
                                                     "handover_ramp": 3, "roll_substeps": 8,
                                                     "random_starts": 1,
-                                                    "guesses": ("windup",)}
+                                                    "guesses": ("windup",),
+                                                    "retry_batches": 3}
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
     assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True,
@@ -376,7 +378,8 @@ def test_demo_roll_has_the_roll_rows():
                                                         "restore_stall_iterations": 20,
                                                         "stall_iterations": 20,
                                                         "random_starts": 1,
-                                                        "guesses": ("windback",)}
+                                                        "guesses": ("windback",),
+                                                        "retry_batches": 3}
     names = {b.name for b in build("rolling_throw").blocks}
     assert "roll_onset" in names and "roll_min_rate" not in names
     for t in ("snatch", "throw", "roll"):
@@ -911,11 +914,12 @@ def test_a_stalled_infeasible_run_goes_on_to_the_next_round():
 def test_no_feasible_start_brings_retry_batches_of_random_starts():
     # the throw's catch 1.2 m from the palm it leaves: no start is feasible, so the planner
     # draws retry_batches more batches of n_random random starts (the same seeded stream
-    # continued), numbered on from the first batch, before it gives up
+    # continued), numbered on from the first batch, before it gives up (here without the
+    # batches' jittered copies of the shaped guesses, retry_jitter 0: the next test)
     shown = []
     p = plan(LIB, "throw", {"goal.surface": "top", "goal.s": 0.05}, n_random=2, cache=False,
              progress=lambda run: shown.append((run["start"], run["kind"])),
-             options={"retry_batches": 2})
+             options={"retry_batches": 2, "retry_jitter": 0.0})
     first = initial_guesses(build("throw"), n_random=2)
     assert not p.success and p.solver["batches"] == 3
     assert p.solver["starts"] == len(first) + 4
@@ -927,6 +931,33 @@ def test_no_feasible_start_brings_retry_batches_of_random_starts():
     assert again.solver["batches"] == 1 and again.solver["starts"] == len(first)
     # a feasible first batch draws no more
     assert plan(LIB, "carry", n_random=1).solver["batches"] == 1
+
+
+def test_a_retry_batch_also_starts_near_each_shaped_guess():
+    # planner option retry_jitter: after its random starts a retry batch holds a copy of
+    # each shaped guess, every entry scaled by (1 + retry_jitter N(0, 1)) and seeded by the
+    # batch and the guess: near the guess, not on it, and the same in every plan
+    from dynmanip_core.planner import jittered
+    task = apply_overrides(LIB.tasks["throw"], {"goal.surface": "top", "goal.s": 0.05})
+    opts = {"retry_batches": 1, "random_starts": 1, "guesses": ["swing", "windback"]}
+
+    def kinds(**more):
+        p = plan_task(LIB, task, options={**opts, **more})
+        assert not p.success
+        return [r["kind"] for r in p.solver["runs"]]
+    assert kinds() == ["shaped"] * 2 + ["random"] * 2 + ["jittered"] * 2
+    assert kinds(retry_jitter=0.0) == ["shaped"] * 2 + ["random"] * 2
+    assert kinds(random_starts=0) == ["shaped"] * 2 + ["jittered"] * 2
+    problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task, opts)
+    shaped = [z for kind, z in initial_guesses(problem, n_random=1) if kind == "shaped"]
+    copies = jittered(problem, shaped, 1e-3, 1)
+    for (kind, z), z0 in zip(copies, shaped):
+        moved = z0 != 0  # a zero entry stays zero
+        rel = np.abs(z[moved] - z0[moved]) / np.abs(z0[moved])
+        assert kind == "jittered" and 0 < rel.max() < 6e-3
+    assert all(np.array_equal(a, b) for (_, a), (_, b) in
+               zip(copies, jittered(problem, shaped, 1e-3, 1)))
+    assert not np.array_equal(jittered(problem, shaped, 1e-3, 2)[0][1], copies[0][1])
 
 
 def test_a_tasks_random_starts_option_sets_its_random_starts_and_n_random_overrides_it():
@@ -996,7 +1027,7 @@ def test_the_shipped_guesses_and_a_plan_the_same_from_one_guess_as_from_all():
 def test_retry_batches_draw_the_tasks_own_random_starts():
     # with n_random not given, a retry batch is random_starts random starts, as the first
     p = plan(LIB, "throw", {"goal.surface": "top", "goal.s": 0.05}, cache=False,
-             options={"retry_batches": 1, "random_starts": 1})
+             options={"retry_batches": 1, "random_starts": 1, "retry_jitter": 0.0})
     first = initial_guesses(build("throw"), n_random=1)
     assert not p.success and p.solver["batches"] == 2
     assert [r["kind"] for r in p.solver["runs"]][len(first) - 1:] == ["random"] * 2
