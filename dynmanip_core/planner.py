@@ -717,12 +717,17 @@ def _plan_tasks(library, tasks, progress, n_random, options, workers) -> list[Pl
     task's last start while another task has starts left.  Each plan is the one
     :func:`plan_task` gives the task alone, to the last bit; its ``time`` is then the sum
     of its starts' times, not a wall time of its own.  ``progress`` sees each start's record
-    (with ``task``, the task's name) in the order of the queue: the first batch of each task
-    in turn, each in start order, then the retry batches of those with no feasible start."""
+    (with ``task``, the task's name) in the order of the queue: the first batch of each
+    task, taken in turn a start of each (each task's in start order), then the retry
+    batches of those with no feasible start likewise.  Taken in turn, the tasks' first
+    starts (their shaped guesses, the dearest in the shipped sequence) come first and their
+    cheaper starts fill in behind, so that two workers finish together (bench/RESULTS.md,
+    "One shaped guess for four tasks")."""
     work = [_MultiStart(library, task, options, n_random) for task in tasks]
     t_start = time.perf_counter()  # the starts' time, as docs/plan-file.md gives it
     while True:
-        jobs = [(k, i) for k, ms in enumerate(work) for i in ms.pending]
+        jobs = [(k, ms.pending[j]) for j in range(max(len(ms.pending) for ms in work))
+                for k, ms in enumerate(work) if j < len(ms.pending)]
         if not jobs:
             break
 

@@ -1428,8 +1428,8 @@ def _with_sequence(*steps, obj="block"):
 def test_a_sequences_primitives_plan_together_as_they_plan_alone(workers):
     """A primitive after a carry starts at rest at the carry's angle, so the sequence plans
     it beside the ones before it (with helpers, their starts share them); each plan is the
-    one the task gives alone, to the last bit, and the starts are shown task by task, in
-    start order."""
+    one the task gives alone, to the last bit, and the starts are shown in the queue's
+    order: a start of each task in turn, each task's in start order."""
     from dynmanip_core.model import Carry
     from dynmanip_core.planner import plan_sequence, plan_task
     lib = _with_sequence("snatch", Carry(theta=-0.7, duration=1.0), "demo_throw")
@@ -1443,7 +1443,9 @@ def test_a_sequences_primitives_plan_together_as_they_plan_alone(workers):
     assert [(q["task"], q["mu"], q["iterations"]) for q in seq.solver["primitives"]] == [
         (p.task, p.mu, p.solver["iterations"]) for p in alone]
     assert seq.check["parts"] == [p.check for p in alone]
-    assert shown == [(p.task, r["start"]) for p in alone for r in p.solver["runs"]]
+    each = [[(p.task, r["start"]) for r in p.solver["runs"]] for p in alone]
+    assert shown == [rs[j] for j in range(max(map(len, each))) for rs in each if j < len(rs)]
+    assert shown[:2] == [("snatch", 0), ("demo_throw", 0)]
     for k, p in enumerate(alone):
         mine = [ph.startswith(f"{p.task}:") for ph in seq.arm.phase]
         theirs = [k == len(alone) - 1 or ph != "hold" for ph in p.arm.phase]
