@@ -17,10 +17,10 @@ The starts are perturbed by wrapping ``dynmanip_core.planner.initial_guesses`` (
 bounds again afterwards).  Each start's noise is seeded by the run's number and by the start
 itself (its unperturbed design vector), not by its place among the task's starts: a start gets
 the same noise whichever other starts the task runs, so two start sets (planner options
-``guesses``, ``random_starts``) compare run by run.  Runs go to ``--processes`` worker processes (default 2), each
-planning with one start worker; ``--config`` plans from another config folder (to compare
-settings).  Prints progress lines to stderr and the Markdown report to
-stdout; ``--write FILE`` replaces the robustness section of FILE (between
+``guesses``, ``random_starts``) compare run by run.  Runs go to ``--processes`` worker
+processes (default 2), each planning with one start worker; ``--config`` plans from another
+config folder (to compare settings).  Prints progress lines to stderr and the Markdown report
+to stdout; ``--write FILE`` replaces the robustness section of FILE (between
 ``<!-- robustness:begin -->`` and ``<!-- robustness:end -->``, appended if absent).
 """
 from __future__ import annotations

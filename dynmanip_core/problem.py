@@ -107,7 +107,7 @@ PLANNER_DEFAULTS = {
     #                      "Random starts per task"
     "guesses": None,  # the shaped guesses a multi-start begins with, by name (None: every
     #                   one of the task's kind, SHAPED_GUESSES); docs/design-notes.md,
-    #                   "Random starts per task"
+    #                   "Shaped guesses per task"
     "retry_batches": 1,  # when no start of a multi-start is feasible, up to this many more
     #                      batches of random_starts random starts each (the next draws of
     #                      the same seeded stream) and a jittered copy of each shaped
