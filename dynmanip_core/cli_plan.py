@@ -145,7 +145,8 @@ def progress_line(run: dict, name: str | None = None) -> str:
     the primitive's name first."""
     task = run.get("task")
     where = f"{task} " if task is not None and task != name else ""
-    return (f"  {where}start {run['start']:2d} ({run['kind']:6s}) "
+    kind = f"({run['kind']})"
+    return (f"  {where}start {run['start']:2d} {kind:10s} "
             f"iterations {run['iterations']:4d}  "
             f"mu {run['mu']:.4f}  feasible {'yes' if run['feasible'] else 'no ':3s}  "
             f"{run['time']:6.2f} s")

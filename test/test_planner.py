@@ -1193,7 +1193,7 @@ def test_cli_plan_writes_plan_and_figure(tmp_path, capsys, monkeypatch):
     assert saved.success and saved.task == "carry"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     lines = text.splitlines()
-    starts = [ln for ln in lines if re.match(r"\s+start\s+\d+ \(\w+\s*\) iterations", ln)]
+    starts = [ln for ln in lines if re.match(r"\s+start\s+\d+ \(\w+\)\s+iterations", ln)]
     assert len(starts) == saved.solver["starts"] >= 2
     for ln in starts:
         assert re.search(r"mu \d+\.\d{4}\s+feasible (yes|no)\s+\d+\.\d+ s$", ln), ln
