@@ -261,7 +261,10 @@ def restoration_least_squares(problem: ManipulationProblem):
     def jacobian(z):
         _, Je = problem.constraint_values(z, "eq")
         g, Jg = problem.constraint_values(z, "ineq")
-        return np.vstack([w_eq[:, None] * Je, Jg * (g < 0)[:, None]])
+        J = np.empty((len(w_eq) + len(g), problem.n))  # the two products, stacked
+        np.multiply(w_eq[:, None], Je, out=J[:len(w_eq)])
+        np.multiply(Jg, (g < 0)[:, None], out=J[len(w_eq):])
+        return J
 
     return residual, jacobian, lo, hi
 

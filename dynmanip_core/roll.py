@@ -24,6 +24,7 @@ the same arithmetic in Python and numpy, with the same results to the last bit.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -51,8 +52,8 @@ class RollGeometry:
         return cls(P=surface.point(s), beta=surface.angle, vertex_B=obj.vertex(vertex),
                    rho=obj.rho, mass=obj.mass, tangent=surface.tangent, normal=surface.normal)
 
-    @property
-    def r2(self) -> float:
+    @functools.cached_property  # asked for at every evaluation of a roll (the geometry
+    def r2(self) -> float:  # is fixed: frozen)
         return float(self.vertex_B @ self.vertex_B)
 
     def r_L(self, psi):

@@ -141,7 +141,7 @@ def least_squares_trf(fun, jac, x0, lb, ub, ftol=1e-8, xtol=1e-8, gtol=1e-8,
                 uf, s, Vt, Delta, alpha, x, J_h, diag_h, g_h, d, lb, ub, theta, k.POW)
             f_new = np.atleast_1d(fun(x_new)).astype(float, copy=False)
             nfev += 1
-            if not np.all(np.isfinite(f_new)):
+            if not np.isfinite(f_new).all():
                 Delta = 0.25 * step_h_norm
                 continue
             cost_new = 0.5 * np.dot(f_new, f_new)
