@@ -274,13 +274,15 @@ tasks:
   # 10 of 10 perturbed runs (mu 1.547 to 1.629); ramp 3 at 4 steps 5 of 10, ramp 4 at 8
   # steps 7 of 10, ramp 3 at 8 steps with 2 rounds 7 of 10.  13 and 15 knots found plans
   # (before the ramp) at mu 1.58 to 1.98.
-  # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
-  # random start after the shaped guesses, not 4: its random starts 2 to 4 never won, and
-  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.  It
-  # starts from one shaped guess, windup, not all four: windup won 5 of the 10 robustness
-  # runs and the retry batch's random start the other 5; the other three guesses were
-  # never feasible, and the plan is the same to the last bit.  Up to 3 retry batches, not
-  # 1, as the rolling throw: 9 of 10 robustness runs plan with 3, 8 with 1.
+  # assumption (planner options, docs/design-notes.md "Random starts per task" and "Shaped
+  # guesses per task"): one start, the shaped guess windup, with no random start.  Of the
+  # four guesses windup won 6 of the 10 robustness runs (noise keyed by start) and the
+  # retry batch's random start 2; the other three guesses and the first batch's random
+  # start were never feasible, so the plan is the same to the last bit.  Up to 3 retry
+  # batches, not 1, each a copy of windup 1e-3 off: 9 of 10 robustness runs plan (mu 1.544
+  # to 1.629), where a retry batch of a random start alone planned 8 (one at mu 3.0) and
+  # 3 batches of a random start and a copy 9 (one at 1.846); 0.54 s a run against 0.76 s
+  # (median).
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block
@@ -295,7 +297,7 @@ tasks:
       contact: {surface: top, s: 0.85, edge: 0}
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25,
-              restore_rounds: 4, handover_ramp: 3, roll_substeps: 8, random_starts: 1,
+              restore_rounds: 4, handover_ramp: 3, roll_substeps: 8, random_starts: 0,
               guesses: [windup], retry_batches: 3}
     limits:
       theta_end: [-0.3, 0.3]
@@ -315,12 +317,12 @@ tasks:
   # found a plan from 75 of 80 starts, at mu 0.703, whose vertex 3 grazed the arm 0.2 mm
   # deep after the release, which threw the block off in replay; the re-check now rejects
   # it (README "Known gaps"), and 11 knots plan at mu 0.732.
-  # assumption (planner option, docs/design-notes.md "Random starts per task"): 1 seeded
-  # random start after the shaped guesses, not 4: its random starts 2 to 4 never won, and
-  # with 1 all 10 robustness runs planned at the mu they had with 4, to the last bit.  It
-  # starts from the shaped guess windback alone, as the rolling throw does: windback won
-  # all 10 runs, the other three were never feasible, and the plan is the same to the
-  # last bit.
+  # assumption (planner options, docs/design-notes.md "Random starts per task" and "Shaped
+  # guesses per task"): one start, the shaped guess windback (as the rolling throw), with
+  # no random start.  windback won all 10 robustness runs; the other three guesses and
+  # the random starts were never feasible in 20 perturbed runs (the random start took 40 %
+  # of the time), so the plan is the same to the last bit.  A retry batch holds a copy of
+  # windback 1e-3 off.
   demo_rolling_throw:
     description: "demo: rolling throw of the block, half a turn, landing in place (grf)"
     object: block
@@ -337,7 +339,7 @@ tasks:
     goal:
       catch: {theta: 0.0, surface: top, vertex: 3, s: 0.926, psi: -4.71238898038469}
     planner: {restore_max_nfev: 200, restore_stall_iterations: 20, slsqp: numba,
-              random_starts: 1, guesses: [windback]}
+              random_starts: 0, guesses: [windback]}
     limits:
       durations:
         g1: [0.1, 1.5]

@@ -362,13 +362,13 @@ def test_the_tip_margin_falls_linearly_to_zero_at_a_handover(ramp):
 
 def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 4 rounds per
-    # start, its one random start, its one guess and its 3 retry batches), the paper's
+    # start, its one guess and no random start, and its 3 retry batches), the paper's
     # rolling throw for the exact onset alone (beside its restorations' 200 evaluations, its
     # stall window, its one random start, its one guess and its 3 retry batches); the other
     # paper tasks for neither
     assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 4,
                                                     "handover_ramp": 3, "roll_substeps": 8,
-                                                    "random_starts": 1,
+                                                    "random_starts": 0,
                                                     "guesses": ("windup",),
                                                     "retry_batches": 3}
     names = [b.name for b in build("demo_roll").blocks]
