@@ -61,13 +61,13 @@ def build(task, lib=LIB):
     return ManipulationProblem(lib.arm, lib.objects[task.object], task).add_defaults()
 
 
-def guess(task, name, options=None):
+def guess(task, name):
     """The start that ``task``'s (a Task or a task name) shaped guess ``name`` gives, whichever
-    guesses its planner option ``guesses`` keeps (its NLP built with ``options``)."""
+    guesses its planner option ``guesses`` keeps."""
     if isinstance(task, str):
         task = LIB.tasks[task]
     problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
-                                  {**(options or {}), "guesses": [name]})
+                                  {"guesses": [name]})
     return initial_guesses(problem, n_random=0)[0][1]
 
 
