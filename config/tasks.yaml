@@ -223,6 +223,12 @@ tasks:
   # would fly off its corner), which no mu holds.  A flat landing is a line impact that stops
   # the block at once; this one needs mu ~0.1 (release at 0.02 rad and 4.1 rad/s, 0.52 s of
   # flight; the block falls at 2.7 m/s, nearly along the surface normal).
+  # assumption (planner option, docs/design-notes.md "Shaped guesses per task"): one shaped
+  # guess, swing, before the 4 random starts, not all four.  In the 10 robustness runs
+  # (noise keyed by start) the lowest mu, 0.0974, came from swing or random starts 1 and 4;
+  # pump and arc ended at 0.27 and windback at 0.0983, which random starts reach too.  9 of
+  # the 10 runs plan the same to the last bit (the tenth at the same mu 0.0983, from
+  # another start), in 22 % less time.
   demo_throw:
     description: "demo: throw the block from the palm onto the top face (gf)"
     object: block
@@ -231,7 +237,7 @@ tasks:
     samples: 20
     objective: min_mu
     mu_max: 3.0
-    planner: {slsqp: numba}
+    planner: {slsqp: numba, guesses: [swing]}
     initial:
       theta: -0.7
       dtheta: 0.0

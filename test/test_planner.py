@@ -1015,7 +1015,8 @@ def test_the_shipped_guesses_and_a_plan_the_same_from_one_guess_as_from_all():
     shipped = {name: dict(t.planner).get("guesses") for name, t in LIB.tasks.items()}
     assert {k: v for k, v in shipped.items() if v is not None} == {
         "snatch": ("sweep_long",), "rolling_throw": ("windback",),
-        "demo_roll": ("windup",), "demo_rolling_throw": ("windback",)}
+        "demo_roll": ("windup",), "demo_rolling_throw": ("windback",),
+        "demo_throw": ("swing",)}
     one = plan(LIB, "snatch", cache=False)
     every = plan(LIB, "snatch", cache=False, options={"guesses": None})
     assert one.success and every.success
