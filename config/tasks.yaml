@@ -329,6 +329,11 @@ tasks:
   # the random starts were never feasible in 20 perturbed runs (the random start took 40 %
   # of the time), so the plan is the same to the last bit.  A retry batch holds a copy of
   # windback 1e-3 off.
+  # assumption (planner option handover_ramp, docs/design-notes.md "The tip margin at a
+  # handover"): the grasp's tip margin falls to 0 over the last 2 sample intervals before
+  # the roll, not 1, as in demo_roll.  All 10 robustness runs plan at mu 0.6617 (0.6641
+  # with 1, above the 0.658 that tipping off a short face needs), in 15 % less time; with
+  # 3, 8 of 10 runs plan.
   demo_rolling_throw:
     description: "demo: rolling throw of the block, half a turn, landing in place (grf)"
     object: block
@@ -345,7 +350,7 @@ tasks:
     goal:
       catch: {theta: 0.0, surface: top, vertex: 3, s: 0.926, psi: -4.71238898038469}
     planner: {restore_max_nfev: 200, restore_stall_iterations: 20, slsqp: numba,
-              random_starts: 0, guesses: [windback]}
+              random_starts: 0, guesses: [windback], handover_ramp: 2}
     limits:
       durations:
         g1: [0.1, 1.5]
