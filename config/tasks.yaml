@@ -268,7 +268,10 @@ tasks:
   # 0.35 s, and either row alone found no plan in 8 starts.)
   # assumption (planner option, bench/RESULTS.md "Planner robustness"): 4 rounds of
   # restoration and SLSQP per start, not 2 (with 2, and the margin below as by default, 2 of
-  # 10 runs with the starts' last bits perturbed found a plan; with 4, 10 of 10).
+  # 10 runs with the starts' last bits perturbed found a plan; with 4, 10 of 10).  Now 5:
+  # with the noise keyed by start (below) 4 rounds left one robustness run of 10 with no
+  # plan after 3 retry batches (1.5 s); a fifth round plans it from windup (mu 1.552, 0.67
+  # s), and the other 9 runs plan as with 4, to the last bit.
   # assumption (planner options, docs/design-notes.md "The tip margin at a handover"): the
   # lifting end's tip margin falls to 0 over the last 3 sample intervals of g1
   # (handover_ramp 3), not at its last sample alone, and the roll takes 8 RK4 steps per
@@ -303,7 +306,7 @@ tasks:
       contact: {surface: top, s: 0.85, edge: 0}
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25,
-              restore_rounds: 4, handover_ramp: 3, roll_substeps: 8, random_starts: 0,
+              restore_rounds: 5, handover_ramp: 3, roll_substeps: 8, random_starts: 0,
               guesses: [windup], retry_batches: 3}
     limits:
       theta_end: [-0.3, 0.3]

@@ -361,12 +361,12 @@ def test_the_tip_margin_falls_linearly_to_zero_at_a_handover(ramp):
 
 
 def test_demo_roll_has_the_roll_rows():
-    # the demo's roll asks for them in its config (`planner:`, beside its 4 rounds per
+    # the demo's roll asks for them in its config (`planner:`, beside its 5 rounds per
     # start, its one guess and no random start, and its 3 retry batches), the paper's
     # rolling throw for the exact onset alone (beside its restorations' 200 evaluations, its
     # stall window, its one random start, its one guess and its 3 retry batches); the other
     # paper tasks for neither
-    assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 4,
+    assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 5,
                                                     "handover_ramp": 3, "roll_substeps": 8,
                                                     "random_starts": 0,
                                                     "guesses": ("windup",),
@@ -1381,17 +1381,17 @@ def test_a_round_that_would_repeat_the_last_ends_the_start(monkeypatch):
     """demo_roll's guess wave sits at an infeasible stationary point of the restoration
     after its first round: the second round's restoration ends where the first's did, and
     its SLSQP would only repeat the first's.  The start ends there (status 10), where it
-    would have ended after all four rounds, with fewer evaluations."""
+    would have ended after all five rounds, with fewer evaluations."""
     import dynmanip_core.planner as planner_module
-    problem = build("demo_roll")  # its planner options: 4 rounds
-    assert problem.opts["restore_rounds"] == 4
+    problem = build("demo_roll")  # its planner options: 5 rounds
+    assert problem.opts["restore_rounds"] == 5
     z0 = guess("demo_roll", "wave")
     ev0 = problem.n_evaluations
     short = solve_start(problem, z0)
     n_short = problem.n_evaluations - ev0
     assert short["status"] == 10 and short["message"].startswith(
         "Stalled: the restoration returned to where the previous round's SLSQP began")
-    monkeypatch.setattr(planner_module, "REPEAT_TOL", 0.0)  # the rule off: all 4 rounds
+    monkeypatch.setattr(planner_module, "REPEAT_TOL", 0.0)  # the rule off: all 5 rounds
     ev0 = problem.n_evaluations
     full = solve_start(problem, z0)
     assert problem.n_evaluations - ev0 > n_short
