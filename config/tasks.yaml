@@ -48,6 +48,11 @@ tasks:
   # planned at the mu they had with 4, to the last bit.  It starts from one shaped guess,
   # sweep_long (the longest sweep), not all three: the other two end feasible at mu 1.47
   # and 1.44 in all 10 runs and never won, and the plan is the same to the last bit.
+  # assumption (planner option feasible_stall_iterations, docs/design-notes.md "Robust
+  # SQP"): an SLSQP run with a feasible iterate in hand ends after 15 iterations without
+  # progress, not 30.  Its winning run finds its best point by iteration 12 and spent 30
+  # more confirming it; with 15 all 10 robustness runs plan the same to the last bit, in 40 %
+  # fewer evaluations (169 against 281); with 10 the plan changes (mu 1.446).
   snatch:
     description: snatch the block off a table onto the palm (rg)
     object: block
@@ -56,7 +61,8 @@ tasks:
     samples: 30
     objective: min_mu
     mu_max: 3.0
-    planner: {slsqp: numba, random_starts: 1, guesses: [sweep_long]}
+    planner: {slsqp: numba, random_starts: 1, guesses: [sweep_long],
+              feasible_stall_iterations: 15}
     initial:
       theta: -1.5707963267948966
       dtheta: 0.0
@@ -292,6 +298,12 @@ tasks:
   # to 1.629), where a retry batch of a random start alone planned 8 (one at mu 3.0) and
   # 3 batches of a random start and a copy 9 (one at 1.846); 0.54 s a run against 0.76 s
   # (median).
+  # assumption (planner option feasible_stall_iterations): an SLSQP run with a feasible
+  # iterate in hand ends after 15 iterations without progress, not 30 (a run without one
+  # keeps the 30 its rounds need).  Its last run starts feasible at its best point and
+  # spent 30 iterations confirming it.  The plan is the same to the last bit, in 13 % fewer
+  # evaluations (312 against 358); 8 of 10 robustness runs plan the same to the last bit
+  # and the other two 4e-6 and 5e-4 higher (1.5969 against 1.5964); with 10, 6 of 10.
   demo_roll:
     description: "demo: tip the block from its long face onto its short face (grg)"
     object: block
@@ -307,7 +319,7 @@ tasks:
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25,
               restore_rounds: 5, handover_ramp: 3, roll_substeps: 8, random_starts: 0,
-              guesses: [windup], retry_batches: 3}
+              guesses: [windup], retry_batches: 3, feasible_stall_iterations: 15}
     limits:
       theta_end: [-0.3, 0.3]
       durations:

@@ -359,6 +359,7 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     best = {"f": np.inf, "z": None}
     n_stall, stall_ftol, stall_v = (opts["stall_iterations"], opts["stall_ftol"],
                                     opts["stall_violation"])
+    n_feasible = opts["feasible_stall_iterations"] or n_stall  # 0: as n_stall
     run = {}  # this SLSQP run's progress: per iteration, best feasible f and least violation
 
     def keep(z):  # -> the NLP violation at z
@@ -376,14 +377,12 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
             return None
         run["f"].append(best["f"])
         run["v"].append(min(v, run["v"][-1]))
-        if len(run["f"]) <= n_stall:
-            return None
-        f_then, v_then = run["f"][-1 - n_stall], run["v"][-1 - n_stall]
         if np.isfinite(best["f"]):
-            if f_then - best["f"] <= stall_ftol * max(1.0, abs(best["f"])):
+            if (len(run["f"]) > n_feasible and run["f"][-1 - n_feasible] - best["f"]
+                    <= stall_ftol * max(1.0, abs(best["f"]))):
                 return (f"Stalled: the best feasible objective fell by at most "
-                        f"{stall_ftol:g} (relative) in {n_stall} iterations")
-        elif run["v"][-1] > (1.0 - stall_v) * v_then:
+                        f"{stall_ftol:g} (relative) in {n_feasible} iterations")
+        elif len(run["v"]) > n_stall and run["v"][-1] > (1.0 - stall_v) * run["v"][-1 - n_stall]:
             return (f"Stalled: the least constraint violation fell by less than "
                     f"{stall_v:g} (relative) in {n_stall} iterations")
         return None

@@ -102,6 +102,8 @@ PLANNER_DEFAULTS = {
     #                          fell by less than stall_violation (relative).  Runs that
     #                          wander cost the multi-start most of its time
     #                          (docs/design-notes.md, "Robust SQP")
+    "feasible_stall_iterations": 0,  # the window of the first rule (a feasible iterate in
+    #                          hand) alone; 0: stall_iterations
     "random_starts": 4,  # seeded random starts after the task-shaped guesses (a request's
     #                      n_random, where given, overrides it); docs/design-notes.md,
     #                      "Random starts per task"
@@ -170,6 +172,7 @@ PLANNER_RANGES = {
     # SLSQP's accuracy; its feasibility tolerance is 10 ftol: 0 never converges
     "ftol": ("real", 0.0, np.inf, True, True),
     "stall_iterations": ("int", 1),
+    "feasible_stall_iterations": ("int", 0),  # 0: stall_iterations
     "random_starts": ("int", 0),
     "guesses": ("names_or_none",),  # a non-empty list of distinct names, or None: all
     "retry_batches": ("int", 0),

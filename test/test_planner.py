@@ -362,7 +362,8 @@ def test_the_tip_margin_falls_linearly_to_zero_at_a_handover(ramp):
 
 def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 5 rounds per
-    # start, its one guess and no random start, and its 3 retry batches), the paper's
+    # start, its one guess and no random start, its 3 retry batches and its feasible stall
+    # window), the paper's
     # rolling throw for the exact onset alone (beside its restorations' 200 evaluations, its
     # stall window, its one random start, its one guess and its 3 retry batches); the other
     # paper tasks for neither
@@ -370,7 +371,8 @@ def test_demo_roll_has_the_roll_rows():
                                                     "handover_ramp": 3, "roll_substeps": 8,
                                                     "random_starts": 0,
                                                     "guesses": ("windup",),
-                                                    "retry_batches": 3}
+                                                    "retry_batches": 3,
+                                                    "feasible_stall_iterations": 15}
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
     assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True,
@@ -909,6 +911,34 @@ def test_a_stalled_infeasible_run_goes_on_to_the_next_round():
     assert run["iterations"] == problem.opts["stall_iterations"] == 20  # the task's window
     both = solve_start(problem, z0)
     assert both["iterations"] > run["iterations"]
+
+
+def test_a_feasible_run_may_stall_sooner_than_an_infeasible_one():
+    # feasible_stall_iterations sets the first rule's window alone.  The snatch's winning
+    # run has its best point by iteration 12: its config's window of 15 ends the run 15
+    # iterations after it, where the general window of 30 ran on for 30, with the same
+    # point kept (the plan the same to the last bit)
+    task = LIB.tasks["snatch"]
+    assert dict(task.planner)["feasible_stall_iterations"] == 15
+    problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task).add_defaults()
+    z0 = guess(task, "sweep_long")
+    short = solve_start(problem, z0)
+    problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
+                                  {"feasible_stall_iterations": 0}).add_defaults()
+    long = solve_start(problem, z0)  # 0: the window of stall_iterations, 30
+    for run, n in ((short, 15), (long, 30)):
+        assert run["status"] == 10
+        assert run["message"].endswith(f"(relative) in {n} iterations")
+    assert long["iterations"] - short["iterations"] == 30 - 15
+    assert np.array_equal(short["z"], long["z"])
+    # the second rule keeps stall_iterations: the rolling throw's relaxed stage from pump
+    # (no feasible iterate) stalls after 20 however short the feasible window
+    rt = rolling_throw_30()
+    relaxed = ManipulationProblem(LIB.arm, LIB.objects[rt.object], rt,
+                                  {"catch_impact": False, "feasible_stall_iterations": 1}
+                                  ).add_defaults()
+    run = solve_start(relaxed, guess(rt, "pump"), rounds=1)
+    assert "least constraint violation" in run["message"] and run["iterations"] == 20
 
 
 def test_no_feasible_start_brings_retry_batches_of_random_starts():

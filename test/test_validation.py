@@ -215,6 +215,8 @@ BAD_OPTIONS = [
     ({"roll_substeps": 4.7}, r"planner option roll_substeps: expected an integer, got float 4\.7"),
     ({"catch_impact": "no"}, r"planner option catch_impact: expected true or false, got str 'no'"),
     ({"restore_rounds": -3}, r"planner option restore_rounds: must be at least 1, got -3"),
+    ({"feasible_stall_iterations": -1},
+     r"planner option feasible_stall_iterations: must be at least 0, got -1"),
     ({"friction_reserve": None}, r"planner option friction_reserve: expected a number"),
     ({"speed_fraction": 1.5}, r"planner option speed_fraction: must be in \(0, 1\], got 1\.5"),
     ({"maxiter": True}, r"planner option maxiter: expected an integer, got bool True"),
