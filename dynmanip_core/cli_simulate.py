@@ -2,7 +2,9 @@
 
     dynmanip simulate PLAN.json [--mu-true MU] [--settle S] [--plot FILE]
         replay a plan file with the true friction coefficient and say whether the object
-        reached the plan's goal (exit status 0 if it did, 1 if not);
+        reached the plan's goal as planned (exit status 0), or missed it, or reached it
+        only after an event the plan did not foresee, a slip, an early roll or a flight
+        (status 1: the plan failed, even where the object ends near its goal);
     dynmanip simulate PLAN.json --tolerance [--frequency F] [--amplitudes A,B,...]
         how much tracking error the plan tolerates: replay it with a smooth arm disturbance
         of growing amplitude (0.1 to 20 mrad, at F Hz, default 4) and report the largest at
@@ -233,6 +235,9 @@ def _run_plan(args) -> int:
     _print_events(result.events)
     _print_final(result.sim)
     print(result.message)
+    if result.reached and result.failure is not None:
+        print("not as planned: the object ends on its goal, but after an event the plan did "
+              "not foresee (exit status 1)")
     if args.plot:
         from .plotting import plot_simulation
         try:
@@ -241,7 +246,7 @@ def _run_plan(args) -> int:
         except OSError as exc:
             raise UsageError(f"--plot {args.plot}: cannot write it: {exc}") from None
         print(f"wrote {path}")
-    return 0 if result.reached else 1
+    return 0 if result.ok else 1
 
 
 def resting_edge(obj) -> int:

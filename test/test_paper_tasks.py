@@ -175,3 +175,20 @@ def test_roll_winds_up_first(library):
     swing = np.sign(np.mean(a.dtheta[roll]))
     windup = np.max(-swing * (a.theta[g1] - a.theta[0]))
     assert windup > 0.1  # rad against the swing before the roll
+
+
+def test_simulate_calls_a_replay_that_slips_a_failure_even_on_its_goal(library, tmp_path,
+                                                                        capsys):
+    # the throw at 0.9 x its mu: the catch slips as the block pivots onto its face, and the
+    # block still ends 0.9 mm from its goal.  `dynmanip simulate` says both and exits 1: the
+    # plan failed.  At 1.05 x the replay goes as planned and it exits 0
+    from dynmanip_ros.cli import main
+    p = planned(library, "throw")
+    path = str(p.save(tmp_path / "throw.plan.json"))
+    assert main(["simulate", path, "--mu-true", repr(0.9 * p.mu)]) == 1
+    out = capsys.readouterr().out
+    assert "reached the goal" in out and "first unplanned event" in out
+    assert "not as planned" in out
+    assert main(["simulate", path, "--mu-true", repr(1.05 * p.mu)]) == 0
+    out = capsys.readouterr().out
+    assert "reached the goal" in out and "not as planned" not in out
