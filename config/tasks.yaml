@@ -297,7 +297,9 @@ tasks:
   # batches, not 1, each a copy of windup 1e-3 off: 9 of 10 robustness runs plan (mu 1.544
   # to 1.629), where a retry batch of a random start alone planned 8 (one at mu 3.0) and
   # 3 batches of a random start and a copy 9 (one at 1.846); 0.54 s a run against 0.76 s
-  # (median).
+  # (median).  Now 5 batches: over 20 robustness runs (5 rounds a start, below) 3 left run
+  # 18 with no plan (3.1 s); the fourth and fifth find one at mu 2.0 (2.8 s).  A batch runs
+  # only when the ones before found nothing, so the other 19 plan as with 3, to the last bit.
   # assumption (planner option feasible_stall_iterations): an SLSQP run with a feasible
   # iterate in hand ends after 15 iterations without progress, not 30 (a run without one
   # keeps the 30 its rounds need).  Its last run starts feasible at its best point and
@@ -319,7 +321,7 @@ tasks:
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, roll_min_rate: 1.5, roll_rate_ramp: 0.25,
               restore_rounds: 5, handover_ramp: 3, roll_substeps: 8, random_starts: 0,
-              guesses: [windup], retry_batches: 3, feasible_stall_iterations: 15}
+              guesses: [windup], retry_batches: 5, feasible_stall_iterations: 15}
     limits:
       theta_end: [-0.3, 0.3]
       durations:

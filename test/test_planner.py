@@ -362,7 +362,7 @@ def test_the_tip_margin_falls_linearly_to_zero_at_a_handover(ramp):
 
 def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 5 rounds per
-    # start, its one guess and no random start, its 3 retry batches and its feasible stall
+    # start, its one guess and no random start, its 5 retry batches and its feasible stall
     # window), the paper's
     # rolling throw for the exact onset alone (beside its restorations' 200 evaluations, its
     # stall window, its one random start, its one guess and its 3 retry batches); the other
@@ -371,7 +371,7 @@ def test_demo_roll_has_the_roll_rows():
                                                     "handover_ramp": 3, "roll_substeps": 8,
                                                     "random_starts": 0,
                                                     "guesses": ("windup",),
-                                                    "retry_batches": 3,
+                                                    "retry_batches": 5,
                                                     "feasible_stall_iterations": 15}
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
