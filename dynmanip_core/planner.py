@@ -338,12 +338,13 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     SLSQP's iterates are watched: the best one that satisfies every NLP constraint (within
     ``feasible_tol``) is kept, as CFSQP keeps feasible iterates, so a run that wanders off
     after reaching the feasible set still returns its best feasible point.  The watch also
-    ends a run that has stalled (planner options ``stall_iterations``, ``stall_ftol``,
-    ``stall_violation``): with a feasible iterate in hand, when the best feasible objective
-    has fallen by no more than ``stall_ftol`` (relative) over the last ``stall_iterations``
-    iterations, and the start ends there with that iterate; without one, when the least
-    violation has fallen by less than the fraction ``stall_violation`` over as many, and
-    the next round restores from there.  Returns dict with z, objective, iterations,
+    ends a run that has stalled (planner options ``stall_iterations``,
+    ``feasible_stall_iterations``, ``stall_ftol``, ``stall_violation``): with a feasible
+    iterate in hand, when the best feasible objective has fallen by no more than
+    ``stall_ftol`` (relative) over the last ``feasible_stall_iterations`` iterations (0:
+    ``stall_iterations``), and the start ends there with that iterate; without one, when the
+    least violation has fallen by less than the fraction ``stall_violation`` over the last
+    ``stall_iterations``, and the next round restores from there.  Returns dict with z, objective, iterations,
     evaluations, time, status, message (status 10, "Stalled: ...", for a stalled run).
     """
     opts = problem.opts
@@ -382,7 +383,8 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
                     <= stall_ftol * max(1.0, abs(best["f"]))):
                 return (f"Stalled: the best feasible objective fell by at most "
                         f"{stall_ftol:g} (relative) in {n_feasible} iterations")
-        elif len(run["v"]) > n_stall and run["v"][-1] > (1.0 - stall_v) * run["v"][-1 - n_stall]:
+        elif (len(run["v"]) > n_stall
+              and run["v"][-1] > (1.0 - stall_v) * run["v"][-1 - n_stall]):
             return (f"Stalled: the least constraint violation fell by less than "
                     f"{stall_v:g} (relative) in {n_stall} iterations")
         return None

@@ -363,10 +363,9 @@ def test_the_tip_margin_falls_linearly_to_zero_at_a_handover(ramp):
 def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 5 rounds per
     # start, its one guess and no random start, its 5 retry batches and its feasible stall
-    # window), the paper's
-    # rolling throw for the exact onset alone (beside its restorations' 200 evaluations, its
-    # stall window, its one random start, its one guess and its 3 retry batches); the other
-    # paper tasks for neither
+    # window), the paper's rolling throw for the exact onset alone (beside its
+    # restorations' 200 evaluations, its stall window, its one random start, its one guess
+    # and its 3 retry batches); the other paper tasks for neither
     assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 5,
                                                     "handover_ramp": 3, "roll_substeps": 8,
                                                     "random_starts": 0,
