@@ -342,10 +342,11 @@ def solve_start(problem: ManipulationProblem, z0, maxiter=None, restore: bool = 
     ``feasible_stall_iterations``, ``stall_ftol``, ``stall_violation``): with a feasible
     iterate in hand, when the best feasible objective has fallen by no more than
     ``stall_ftol`` (relative) over the last ``feasible_stall_iterations`` iterations (0:
-    ``stall_iterations``), and the start ends there with that iterate; without one, when the
-    least violation has fallen by less than the fraction ``stall_violation`` over the last
-    ``stall_iterations``, and the next round restores from there.  Returns dict with z, objective, iterations,
-    evaluations, time, status, message (status 10, "Stalled: ...", for a stalled run).
+    ``stall_iterations``), and the start ends there with that iterate; without one, when
+    the least violation has fallen by less than the fraction ``stall_violation`` over the
+    last ``stall_iterations``, and the next round restores from there.  Returns dict with
+    z, objective, iterations, evaluations, time, status, message (status 10, "Stalled:
+    ...", for a stalled run).
     """
     opts = problem.opts
     ev0 = problem.n_evaluations
