@@ -10,8 +10,11 @@ that into another path.  This benchmark imitates that: it plans each task once a
 and ``--perturbations`` more times (default 5) with every start multiplied by
 (1 + eps N(0, 1)) per entry (``--eps``, default 1e-9: far below anything physical; seeded, so
 the benchmark itself is repeatable), and reports per task how many of the runs found a plan,
-their mu (min, median, max), their feasible starts and their times.  For the rolling throw it
-also counts the plans whose mu is within 2 % of the geometric bound 1.0 (issue 3).
+their mu (min, median, max), their feasible starts, their times and their evaluations, the
+winning start's too.  The plan as configured is one of those paths: its winning start's
+evaluations beside their median say whether its speed is typical or a lucky draw.  For the
+rolling throw it also counts the plans whose mu is within 2 % of the geometric bound 1.0
+(issue 3).
 
 The starts are perturbed by wrapping ``dynmanip_core.planner.initial_guesses`` (clipped to the
 bounds again afterwards).  Each start's noise is seeded by the run's number and by the start
@@ -78,8 +81,21 @@ def _run(job):
     return {"task": name, "perturbation": k, "success": bool(p.success),
             "mu": float(p.mu) if p.success else None, "objective": objective,
             "time": time.perf_counter() - t0,
+            "evaluations": int(s.get("evaluations", 0)),
+            "best_evaluations": s.get("best_evaluations"), "best_time": s.get("best_time"),
             "feasible_starts": int(s.get("feasible_starts", 0)),
             "starts": int(s.get("starts", 0))}
+
+
+def _winning(base, rs) -> str:
+    """The winning start's evaluations as configured / their median over the runs that
+    planned, and its time's median: the as-configured start is one draw of many paths."""
+    won = [r for r in rs if r["success"] and r.get("best_evaluations") is not None]
+    if not won:
+        return "-"
+    mine = base["best_evaluations"] if base["success"] else "-"
+    return (f"{mine} / {statistics.median(r['best_evaluations'] for r in won):g} "
+            f"({1e3 * statistics.median(r['best_time'] for r in won):.0f} ms)")
 
 
 def report(runs, tasks, n_pert, eps) -> str:
@@ -88,8 +104,10 @@ def report(runs, tasks, n_pert, eps) -> str:
              f"starts scaled by (1 + {eps:g} N(0, 1)) per entry (seeded by the run and "
              f"by the start itself).", "",
              "| task | plans found | mu min / median / max | as configured | "
-             "objective min / median / max | feasible starts (median) | time median |",
-             "|---|---|---|---|---|---|---|"]
+             "objective min / median / max | feasible starts (median) | time median | "
+             "evaluations, as configured / median | winning start: evaluations, as "
+             "configured / median (its time, median) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name in tasks:
         rs = sorted((r for r in runs if r["task"] == name), key=lambda r: r["perturbation"])
         mus = [r["mu"] for r in rs if r["success"]]
@@ -104,7 +122,9 @@ def report(runs, tasks, n_pert, eps) -> str:
             f"{'mu %.4f' % base['mu'] if base['success'] else 'no plan'} | {o_span} | "
             f"{statistics.median(r['feasible_starts'] for r in rs):g} of "
             f"{statistics.median(r['starts'] for r in rs):g} | "
-            f"{statistics.median(r['time'] for r in rs):.2f} s |")
+            f"{statistics.median(r['time'] for r in rs):.2f} s | "
+            f"{base['evaluations']} / {statistics.median(r['evaluations'] for r in rs):g} | "
+            f"{_winning(base, rs)} |")
     rt = [r for r in runs if r["task"] == "rolling_throw"]
     if rt:
         near = sum(1 for r in rt if r["success"] and abs(r["mu"] - 1.0) <= 0.02)
