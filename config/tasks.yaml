@@ -182,6 +182,15 @@ tasks:
   # windback), not 1: windback fails in about 1 run in 5 with its last bits perturbed,
   # and a copy of it 1e-3 off plans in about 2 of 3 (10 of 10 robustness runs with 3
   # batches, 9 with 1, 8 with random starts alone).
+  # assumption (planner options, bench/RESULTS.md "Stall rules for the rolling throw's other
+  # paths"): an SLSQP run with a feasible iterate ends once its best mu has not improved in 5
+  # iterations (feasible_stall_iterations), and the stall rules count a fall of less than 30 %
+  # (stall_violation 0.3, not 1 %) as no progress.  The plan as configured is the same to the
+  # last bit (its winning start converges in 8 iterations) in 31 % fewer evaluations (366, not
+  # 531): its random start, infeasible, stops sooner.  In 30 runs with the starts' last bits
+  # perturbed, 30 plan within 2 % of mu 1.0 as before, 19 at the same mu to the last bit, 9
+  # within 0.0042 above and 2 below it; their winning starts take 27 % fewer evaluations
+  # (median 322, not 444), the runs 32 % fewer in all.
   rolling_throw:
     description: roll the cube, release it, half a turn clockwise, land in place (grf)
     object: cube
@@ -196,7 +205,8 @@ tasks:
       contact: {surface: top, s: 0.80, edge: 0}
     roll: {to_edge: 1}
     planner: {roll_exact_onset: true, restore_max_nfev: 200, restore_stall_iterations: 20,
-              stall_iterations: 20, random_starts: 1, guesses: [windback], retry_batches: 3}
+              stall_iterations: 20, feasible_stall_iterations: 5, stall_violation: 0.3,
+              random_starts: 1, guesses: [windback], retry_batches: 3}
     goal:
       catch: {theta: 0.0, surface: top, vertex: 2, s: 0.80, psi: -3.141592653589793}
     limits:

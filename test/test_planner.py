@@ -364,8 +364,8 @@ def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 5 rounds per
     # start, its one guess and no random start, its 5 retry batches and its feasible stall
     # window), the paper's rolling throw for the exact onset alone (beside its
-    # restorations' 200 evaluations, its stall window, its one random start, its one guess
-    # and its 3 retry batches); the other paper tasks for neither
+    # restorations' 200 evaluations, its stall windows and rule, its one random start, its
+    # one guess and its 3 retry batches); the other paper tasks for neither
     assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 5,
                                                     "handover_ramp": 3, "roll_substeps": 8,
                                                     "random_starts": 0,
@@ -378,6 +378,8 @@ def test_demo_roll_has_the_roll_rows():
                                                         "restore_max_nfev": 200,
                                                         "restore_stall_iterations": 20,
                                                         "stall_iterations": 20,
+                                                        "feasible_stall_iterations": 5,
+                                                        "stall_violation": 0.3,
                                                         "random_starts": 1,
                                                         "guesses": ("windback",),
                                                         "retry_batches": 3}
@@ -901,9 +903,12 @@ def test_a_stalled_feasible_run_ends_with_its_best_point():
 def test_a_stalled_infeasible_run_goes_on_to_the_next_round():
     # the rolling throw's relaxed stage from its guess pump: SLSQP's first round makes no
     # headway on the violation; the stall ends it, the restoration and a second round follow
+    # (the rule's default fall of 1 %, not the task's own 30 %, under which the round runs
+    # on into another end)
     task = rolling_throw_30()
     problem = ManipulationProblem(LIB.arm, LIB.objects[task.object], task,
-                                  {"catch_impact": False}).add_defaults()
+                                  {"catch_impact": False, "stall_violation": 0.01}
+                                  ).add_defaults()
     z0 = guess(task, "pump")
     run = solve_start(problem, z0, rounds=1)
     assert run["status"] == 10 and "least constraint violation" in run["message"]
@@ -931,11 +936,12 @@ def test_a_feasible_run_may_stall_sooner_than_an_infeasible_one():
     assert long["iterations"] - short["iterations"] == 30 - 15
     assert np.array_equal(short["z"], long["z"])
     # the second rule keeps stall_iterations: the rolling throw's relaxed stage from pump
-    # (no feasible iterate) stalls after 20 however short the feasible window
+    # (no feasible iterate) stalls after 20 however short the feasible window (at the
+    # rule's default fall of 1 %, as in the test above)
     rt = rolling_throw_30()
     relaxed = ManipulationProblem(LIB.arm, LIB.objects[rt.object], rt,
-                                  {"catch_impact": False, "feasible_stall_iterations": 1}
-                                  ).add_defaults()
+                                  {"catch_impact": False, "feasible_stall_iterations": 1,
+                                   "stall_violation": 0.01}).add_defaults()
     run = solve_start(relaxed, guess(rt, "pump"), rounds=1)
     assert "least constraint violation" in run["message"] and run["iterations"] == 20
 
