@@ -137,9 +137,10 @@ def main():
             rec["load"] = os.getloadavg()
             result["plans"][name] = rec
             print(f"{name}: plan {rec['wall_median']:.2f} s wall (median of {len(times)}: "
-                  f"{', '.join(f'{x:.2f}' for x in times)}), {rec['cpu_median']:.2f} s CPU, mu {rec['mu']!r}, feasible "
-                  f"{rec['feasible']}, best start {rec['best_start']}, iterations "
-                  f"{rec['iterations']}, evaluations {rec['evaluations']}, load "
+                  f"{', '.join(f'{x:.2f}' for x in times)}), {rec['cpu_median']:.2f} s CPU, "
+                  f"mu {rec['mu']!r}, feasible {rec['feasible']}, best start "
+                  f"{rec['best_start']}, iterations {rec['iterations']}, evaluations "
+                  f"{rec['evaluations']}, load "
                   f"{rec['load'][0]:.2f}", file=sys.stderr)
     result["load_after"] = os.getloadavg()
     if args.json:

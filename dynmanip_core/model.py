@@ -86,7 +86,8 @@ class Surface:
 
 @dataclass(frozen=True)
 class Motor:
-    """Direct-drive motor (NSK Megatorque class): tau = J theta'' + b theta' + tau_c sign(theta') + tau_obj.
+    """Direct-drive motor (NSK Megatorque class):
+    tau = J theta'' + b theta' + tau_c sign(theta') + tau_obj.
 
     ``torque_lag`` is the time constant (s) of the first-order torque loop.
     """

@@ -231,9 +231,9 @@ def test_breaks_locate_a_release_between_the_grid_points():
     """The hard brake of the test above at T = 0.3004 s, between the 1 ms grid points: a step
     holds its mean acceleration, so without breaks the step that contains the brake already
     brakes on average (0.4 x 6 - 0.6 x 60 rad/s^2) and the block is released at its start,
-    0.4 ms early, and 20 ms later it flies 4.8 mm/s off (how plans were replayed before).  With the brake
-    time as a break (or an ArmTrajectory, whose sample times are its breaks by default) the
-    step is advanced in two pieces and the release is at T, with the link's velocity
+    0.4 ms early, and 20 ms later it flies 4.8 mm/s off (how plans were replayed before).  With
+    the brake time as a break (or an ArmTrajectory, whose sample times are its breaks by
+    default) the step is advanced in two pieces and the release is at T, with the link's velocity
     (flight.grasp_release_state) to 1e-9."""
     obj = box(0.038, 0.025)
     contact = on_top(obj, 0.45)
