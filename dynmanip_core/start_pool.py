@@ -76,9 +76,15 @@ def _serve(conn: Connection):
         # (no problem.warm_up here: its 0.7 s would hold back a helper's first start of
         # every task; a start loads the compiled kernels itself, at the same cost)
     except Exception as exc:
-        conn.send(("error", None, type(exc).__name__, str(exc), traceback.format_exc()))
+        try:
+            conn.send(("error", None, type(exc).__name__, str(exc), traceback.format_exc()))
+        except OSError:  # the caller went away meanwhile
+            pass
         return
-    conn.send(("ready",))
+    try:
+        conn.send(("ready",))
+    except OSError:  # the caller stopped before this helper was ready: nothing to serve
+        return
     problems: dict = {}
     while True:
         try:
@@ -96,10 +102,13 @@ def _serve(conn: Connection):
             run = run_start(*problems[spec], i, kind, z0)
         except Exception as exc:
             message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-            conn.send(("error", job, type(exc).__name__, str(message),
-                       traceback.format_exc()))
+            reply = ("error", job, type(exc).__name__, str(message), traceback.format_exc())
         else:
-            conn.send(("done", job, run))
+            reply = ("done", job, run)
+        try:
+            conn.send(reply)
+        except OSError:  # the caller went away mid-start: no one to answer
+            return
 
 
 def main(argv=None):

@@ -6,7 +6,8 @@ beside the caller.
 * A bad ``workers`` value is refused with an error naming it, before any planning.
 * An error raised in a helper reaches the caller: a bad request with its own type, a helper
   that dies as a StartPoolError naming its exit code; the next call gets a new helper.
-* A helper ends when the process that started it ends.
+* A helper ends when the process that started it ends, and ends quietly when its caller
+  has closed the socket (before it was ready, or while it solved a start).
 """
 from __future__ import annotations
 
@@ -131,3 +132,40 @@ def test_a_helper_ends_with_its_parent():
             return
         time.sleep(0.1)
     pytest.fail(f"helper {pid} still runs 10 s after its parent ended")
+
+
+def test_a_helper_whose_caller_left_before_it_was_ready_ends_quietly():
+    # a plan that ends before its helper has imported the planner, in a bring-up that then
+    # shuts down, leaves the helper a closed socket to say "ready" into: it returns, where
+    # it used to print a BrokenPipeError's traceback on its way out
+    import socket
+    from multiprocessing.connection import Connection
+
+    from dynmanip_core.start_pool import _serve
+    ours, theirs = socket.socketpair()
+    ours.close()
+    conn = Connection(theirs.detach())
+    _serve(conn)  # returns; no BrokenPipeError
+    conn.close()
+
+
+def test_a_helper_whose_caller_left_mid_start_ends_quietly(library):
+    # the caller closes its end while the helper solves: the answer has no one to go to,
+    # and the helper returns rather than raise
+    import socket
+    import threading
+    from multiprocessing.connection import Connection
+
+    from dynmanip_core.start_pool import _serve
+    ours, theirs = socket.socketpair()
+    caller, helper = Connection(ours.detach()), Connection(theirs.detach())
+    spec, i, kind, z0 = _jobs(library)[0]
+    done = threading.Event()
+    thread = threading.Thread(target=lambda: (_serve(helper), done.set()), daemon=True)
+    thread.start()
+    assert caller.recv() == ("ready",)
+    caller.send(("start", spec, 0, i, kind, z0))
+    caller.close()
+    thread.join(timeout=60)
+    assert done.is_set()
+    helper.close()
