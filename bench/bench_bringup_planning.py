@@ -10,7 +10,9 @@ process with ``plan_workers`` 2, a helper solving starts beside it), a fresh bri
 plans the task once through ``/planner/plan/<task>`` while the driver holds the arm, and this
 reports, medians over ``--repeat`` bring-ups (default 3):
 
-* the plan's wall time (the Trigger answer's ``plan_time``);
+* the plan's wall time (the Trigger answer's ``plan_time``; the bring-up's first request,
+  so it includes what is left of the worker process's start) and the planner's own
+  (``solver_time``);
 * from the driver's diagnostics: ``max_behind``, the most the servo loop's simulation fell
   behind the clock (its timer is due every 2 ms; a loop starved of the interpreter lock falls
   behind by the length of the starvation), and ``skipped_time``, the simulated time it gave
@@ -71,6 +73,7 @@ def one_run(task, mode):
             raise SystemExit(f"{task}: {answer}")
         after = driver_values(client)
     return {"plan_time": float(answer["plan_time"]), "mu": float(answer["mu"]),
+            "solver_time": float(answer["solver_time"]),
             "max_behind": float(after["max_behind"]),
             "max_behind_before": float(before["max_behind"]),
             "skipped_time": float(after["skipped_time"])}
@@ -91,14 +94,19 @@ def report(rows, args):
         "during the bring-up's life (mostly while planning; at most "
         f"{max(r['max_behind_before'] for rs in rows.values() for r in rs) * 1e3:.0f} ms "
         "before the plan request), *skipped* the simulated time it gave up after stalls "
-        "over 0.5 s.  With `plan_workers` 2 the worker process starts its helper at the "
-        "request (a fresh bring-up per run), so the helper's start-up is in the plan time.",
+        "over 0.5 s.  *Plan time* is the answer's `plan_time`, from the request to the "
+        "plan: the request is the bring-up's first, so it includes the worker process's "
+        "own start (importing numpy and scipy, loading the compiled kernels) where that "
+        "had not finished, and with `plan_workers` 2 its helper's start, which comes at "
+        "the request.  *Solving* is the answer's `solver_time`, the planner's own.",
         "",
-        "| task | planned in | plan time | servo loop behind (max over runs) | skipped |",
-        "|---|---|---|---|---|"]
+        "| task | planned in | plan time | solving | servo loop behind (max over runs) "
+        "| skipped |",
+        "|---|---|---|---|---|---|"]
     for (task, mode), rs in rows.items():
         lines.append(
             f"| {task} | {mode} | {med(r['plan_time'] for r in rs):.2f} s | "
+            f"{med(r['solver_time'] for r in rs):.2f} s | "
             f"{med(r['max_behind'] for r in rs) * 1e3:.0f} ms "
             f"({max(r['max_behind'] for r in rs) * 1e3:.0f} ms) | "
             f"{med(r['skipped_time'] for r in rs):.2f} s |")
@@ -122,7 +130,8 @@ def main(argv=None):
                 r = one_run(task, mode)
                 rows[key].append(r)
                 log(f"{task}, {mode}, run {i + 1}/"
-                    f"{args.repeat}: planned in {r['plan_time']:.2f} s (mu {r['mu']:.4f}), "
+                    f"{args.repeat}: planned in {r['plan_time']:.2f} s (solving "
+                    f"{r['solver_time']:.2f} s, mu {r['mu']:.4f}), "
                     f"servo loop behind by up to {r['max_behind'] * 1e3:.0f} ms, skipped "
                     f"{r['skipped_time']:.2f} s")
     text = report(rows, args)
