@@ -263,7 +263,9 @@ def restoration_least_squares(problem: ManipulationProblem):
         g, Jg = problem.constraint_values(z, "ineq")
         J = np.empty((len(w_eq) + len(g), problem.n))  # the two products, stacked
         np.multiply(w_eq[:, None], Je, out=J[:len(w_eq)])
-        np.multiply(Jg, (g < 0)[:, None], out=J[len(w_eq):])
+        # the mask as 0.0 / 1.0 first: the same products (a boolean operand is cast to
+        # those), without numpy's buffered casting loop (20 -> 13 us for the rolling throw)
+        np.multiply(Jg, (g < 0).astype(float)[:, None], out=J[len(w_eq):])
         return J
 
     return residual, jacobian, lo, hi
