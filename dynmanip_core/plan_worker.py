@@ -50,6 +50,16 @@ class PlanCancelledError(RuntimeError):
     """The running plan was cancelled (:meth:`PlanWorker.cancel`)."""
 
 
+def send_or_gone(conn, message) -> bool:
+    """Send ``message`` to the parent; False, sending nothing, if it has closed its end (it
+    stopped or went away): a child then has no one to answer and returns quietly."""
+    try:
+        conn.send(message)
+    except OSError:
+        return False
+    return True
+
+
 def _serve(conn, config_dir):
     """The child's loop: ("plan", name, overrides, n_random, options, workers) ->
     ("progress", run)*
@@ -60,15 +70,10 @@ def _serve(conn, config_dir):
         library = load_library(config_dir)
         warm_up()  # the compiled kernels, before the first request rather than in it
     except Exception as exc:
-        try:
-            conn.send(("error", type(exc).__name__, str(exc), traceback.format_exc()))
-        except OSError:  # the parent went away meanwhile
-            pass
+        send_or_gone(conn, ("error", type(exc).__name__, str(exc), traceback.format_exc()))
         return
-    try:
-        conn.send(("ready",))
-    except OSError:  # the parent stopped before this child was ready: nothing to serve
-        return
+    if not send_or_gone(conn, ("ready",)):
+        return  # the parent stopped before this child was ready: nothing to serve
 
     def progress(run):
         if isinstance(run, dict):

@@ -33,7 +33,7 @@ import traceback
 from collections import deque
 from multiprocessing.connection import Connection, wait
 
-from .plan_worker import PASSED_THROUGH, spawn_child
+from .plan_worker import PASSED_THROUGH, send_or_gone, spawn_child
 
 #: problems a helper keeps built (keyed by request), the oldest dropped first
 HELPER_PROBLEMS = 8
@@ -76,15 +76,11 @@ def _serve(conn: Connection):
         # (no problem.warm_up here: its 0.7 s would hold back a helper's first start of
         # every task; a start loads the compiled kernels itself, at the same cost)
     except Exception as exc:
-        try:
-            conn.send(("error", None, type(exc).__name__, str(exc), traceback.format_exc()))
-        except OSError:  # the caller went away meanwhile
-            pass
+        send_or_gone(conn, ("error", None, type(exc).__name__, str(exc),
+                            traceback.format_exc()))
         return
-    try:
-        conn.send(("ready",))
-    except OSError:  # the caller stopped before this helper was ready: nothing to serve
-        return
+    if not send_or_gone(conn, ("ready",)):
+        return  # the caller stopped before this helper was ready: nothing to serve
     problems: dict = {}
     while True:
         try:
@@ -105,10 +101,8 @@ def _serve(conn: Connection):
             reply = ("error", job, type(exc).__name__, str(message), traceback.format_exc())
         else:
             reply = ("done", job, run)
-        try:
-            conn.send(reply)
-        except OSError:  # the caller went away mid-start: no one to answer
-            return
+        if not send_or_gone(conn, reply):
+            return  # the caller went away mid-start: no one to answer
 
 
 def main(argv=None):
