@@ -50,6 +50,10 @@ class PlanCancelledError(RuntimeError):
     """The running plan was cancelled (:meth:`PlanWorker.cancel`)."""
 
 
+class _ParentGone(Exception):
+    """Raised by a child's progress callback when its parent has closed its end."""
+
+
 def send_or_gone(conn, message) -> bool:
     """Send ``message`` to the parent; False, sending nothing, if it has closed its end (it
     stopped or went away): a child then has no one to answer and returns quietly."""
@@ -76,10 +80,10 @@ def _serve(conn, config_dir):
         return  # the parent stopped before this child was ready: nothing to serve
 
     def progress(run):
-        if isinstance(run, dict):
-            conn.send(("progress", {k: run[k] for k in PROGRESS_FIELDS if k in run}))
-        else:
-            conn.send(("progress", str(run)))
+        line = {k: run[k] for k in PROGRESS_FIELDS if k in run} if isinstance(run, dict) \
+            else str(run)
+        if not send_or_gone(conn, ("progress", line)):
+            raise _ParentGone  # the plan ends here, after this start: no one waits for it
 
     while True:
         try:
@@ -92,11 +96,15 @@ def _serve(conn, config_dir):
         try:
             result = plan(library, name, overrides, progress=progress, n_random=n_random,
                           options=options, workers=workers)
+        except _ParentGone:
+            return
         except Exception as exc:
             message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-            conn.send(("error", type(exc).__name__, str(message), traceback.format_exc()))
+            reply = ("error", type(exc).__name__, str(message), traceback.format_exc())
         else:
-            conn.send(("done", result.to_dict()))
+            reply = ("done", result.to_dict())
+        if not send_or_gone(conn, reply):
+            return  # the parent went away during the plan
 
 
 def spawn_child(module: str, *args: str):

@@ -8,6 +8,8 @@
 * A cancelled plan stops at once (PlanCancelledError); a worker that dies is reported
   (PlanWorkerError, with its exit code); either way the next request gets a new child.
 * A config folder the child cannot load is reported when the first request waits for it.
+* A child whose parent has closed its end, before it was ready or during a plan, returns
+  quietly.
 """
 from __future__ import annotations
 
@@ -117,3 +119,30 @@ def test_a_child_whose_parent_left_before_it_was_ready_ends_quietly():
     conn = Connection(theirs.detach())
     _serve(conn, None)  # returns; no BrokenPipeError
     conn.close()
+
+
+def test_a_child_whose_parent_left_during_a_plan_ends_quietly():
+    # the parent closes its end right after a request: the plan's first progress line finds
+    # no one, the plan stops there, and the child returns rather than raise on its answer
+    import socket
+    import threading
+    from multiprocessing.connection import Connection
+
+    from dynmanip_core.plan_worker import _serve
+    ours, theirs = socket.socketpair()
+    parent, child = Connection(ours.detach()), Connection(theirs.detach())
+    raised = []
+
+    def serve():
+        try:
+            _serve(child, None)
+        except BaseException as exc:  # what the thread would otherwise print and drop
+            raised.append(exc)
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    assert parent.recv() == ("ready",)
+    parent.send(("plan", "throw", None, None, None, 1))
+    parent.close()
+    thread.join(timeout=120)
+    assert not thread.is_alive() and raised == []
+    child.close()
