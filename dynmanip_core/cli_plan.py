@@ -3,7 +3,10 @@
     dynmanip plan TASK [-o FILE] [--plot FILE] [--set KEY=VALUE ...]
                        [--option NAME=VALUE ...] [--starts N] [--workers N]
 
-prints one progress line per start (start, iterations, mu, feasible, time) and a summary;
+loads the planner's compiled kernels first (a line with their time, about a second, so that
+the times of the starts this process solves are their solving alone; a helper process,
+with --workers above 1, loads what it needs in its first start), prints one progress line
+per start (start, iterations, mu, feasible, time) and a summary;
 writes the plan file (JSON, docs/plan-file.md) to FILE (default out/TASK.plan.json); exit
 status 0 if a feasible plan was found, 1 if not, 2 for a bad request.  A bad request (an
 unknown task, a bad override or option, a plan file or figure that cannot be written there,
@@ -15,6 +18,7 @@ import argparse
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 from . import UsageError
@@ -204,7 +208,7 @@ def run(args) -> int:
     from . import start_pool
     start_pool.warm(args.workers)  # the helpers import numpy and scipy while we set up
     from .config import ConfigError, load_library
-    from .planner import plan
+    from .planner import plan, warm_up
     try:
         library = load_library(args.config)
     except (ConfigError, OSError) as exc:
@@ -215,6 +219,10 @@ def run(args) -> int:
     kw = {} if args.starts is None else {"n_random": args.starts}
     if options:
         kw["options"] = options
+    t0 = time.perf_counter()
+    warm_up()  # the compiled kernels, before the first start rather than inside it
+    print(f"loaded the planner's compiled kernels in {time.perf_counter() - t0:.2f} s",
+          flush=True)
     print(f"planning {args.task} ...", flush=True)
     try:
         result = plan(library, args.task, overrides=overrides,

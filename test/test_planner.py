@@ -1229,6 +1229,10 @@ def test_cli_plan_writes_plan_and_figure(tmp_path, capsys, monkeypatch):
     assert saved.success and saved.task == "carry"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     lines = text.splitlines()
+    # the kernels load before the first start, on a line of their own, so that the starts'
+    # and the plan's times are the solving alone
+    assert re.fullmatch(r"loaded the planner's compiled kernels in \d+\.\d\d s", lines[0])
+    assert lines[1] == "planning carry ..."
     starts = [ln for ln in lines if re.match(r"\s+start\s+\d+ \(\w+\)\s+iterations", ln)]
     assert len(starts) == saved.solver["starts"] >= 2
     for ln in starts:
