@@ -3,10 +3,10 @@
     dynmanip plan TASK [-o FILE] [--plot FILE] [--set KEY=VALUE ...]
                        [--option NAME=VALUE ...] [--starts N] [--workers N]
 
-loads the planner's compiled kernels first (a line with their time, about a second, so that
-the times of the starts this process solves are their solving alone; a helper process,
-with --workers above 1, loads what it needs in its first start), prints one progress line
-per start (start, iterations, mu, feasible, time) and a summary;
+loads the planner's compiled kernels first (a line with their time, about a second; the
+helper processes of --workers above 1 load theirs meanwhile), so that the starts' times are
+their solving alone; prints one progress line per start (start, iterations, mu, feasible,
+time) and a summary;
 writes the plan file (JSON, docs/plan-file.md) to FILE (default out/TASK.plan.json); exit
 status 0 if a feasible plan was found, 1 if not, 2 for a bad request.  A bad request (an
 unknown task, a bad override or option, a plan file or figure that cannot be written there,
@@ -206,7 +206,8 @@ def run(args) -> int:
     if args.plot:
         check_plot("--plot", args.plot)
     from . import start_pool
-    start_pool.warm(args.workers)  # the helpers import numpy and scipy while we set up
+    # the helpers import numpy and scipy and load the compiled kernels while we set up
+    start_pool.warm(args.workers, kernels=True)
     from .config import ConfigError, load_library
     from .planner import plan, warm_up
     try:

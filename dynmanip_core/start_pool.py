@@ -15,8 +15,9 @@ The helpers are fresh interpreters (``python -m dynmanip_core.start_pool``, as
 :mod:`dynmanip_core.plan_worker` starts its child, never a fork of a process with threads),
 started on first use and kept for the life of the process: a helper takes about a second to
 import numpy and scipy, so the first plan of a process gains less than the later ones
-(:func:`warm` starts them ahead).  A helper keeps the problems it has built (a few, by
-request), so a start costs it only the solve.  A helper that dies or raises is reported as a
+(:func:`warm` starts them ahead, and with ``kernels`` has them load the compiled kernels
+too).  A helper keeps the problems it has built (a few, by request), so a start costs it
+only the solve.  A helper that dies or raises is reported as a
 :class:`StartPoolError` (the planner's bad-request errors pass through with their own type);
 it is replaced on the next use.  A helper exits when its parent does (its socket closes, and a
 watcher thread ends it within a fraction of a second even mid-start).
@@ -67,7 +68,8 @@ def _watch_parent(ppid: int):
 def _serve(conn: Connection):
     """The helper's loop: ("start", spec, job, i, kind, z0) -> ("done", job, run) or
     ("error", job, type name, message, traceback), start i of the problem ``spec`` being the
-    caller's job ``job``; ("stop",) or a closed socket ends it."""
+    caller's job ``job``; ("warm",) loads every compiled kernel now, with no answer (the
+    starts after it queue behind it); ("stop",) or a closed socket ends it."""
     try:
         from threadpoolctl import threadpool_limits
 
@@ -89,6 +91,10 @@ def _serve(conn: Connection):
             return
         if request[0] == "stop":
             return
+        if request[0] == "warm":
+            from .planner import warm_up
+            warm_up()
+            continue
         _, spec, job, i, kind, z0 = request
         try:
             if spec not in problems:  # spec: the pickled (arm, object, task, options)
@@ -121,6 +127,7 @@ class _Helper:
     def __init__(self):
         self.proc, self.conn = spawn_child("dynmanip_core.start_pool")
         self.ready = False
+        self.warm_requested = False  # sent ("warm",) (start_pool.warm(..., kernels=True))
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -327,10 +334,16 @@ POOL = StartPool()
 atexit.register(POOL.close)
 
 
-def warm(workers: int):
+def warm(workers: int, kernels: bool = False):
     """Start the helpers ``workers`` (>= 1) will use, without waiting: their imports then
-    overlap with the caller's own set-up."""
-    POOL.ensure(check_workers(workers) - 1)
+    overlap with the caller's own set-up.  With ``kernels`` each new helper also loads every
+    compiled kernel once it is up (``planner.warm_up``, about a second, also without
+    waiting), so that its first start is its solving alone; without, a helper loads what a
+    start needs in that start (the planner node's helpers, started at a request)."""
+    fresh = [h for h in POOL.ensure(check_workers(workers) - 1) if not h.warm_requested]
+    for h in fresh if kernels else ():
+        h.conn.send(("warm",))
+        h.warm_requested = True
 
 
 def run_jobs(local, jobs, workers: int, progress=None) -> list:

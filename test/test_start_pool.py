@@ -169,3 +169,41 @@ def test_a_helper_whose_caller_left_mid_start_ends_quietly(library):
     thread.join(timeout=60)
     assert done.is_set()
     helper.close()
+
+
+def test_a_warm_request_loads_the_kernels_and_answers_nothing(library):
+    # ("warm",) (start_pool.warm(..., kernels=True), as `dynmanip plan` asks) has no answer:
+    # the next message is the next start's record, solved as without it
+    import socket
+    import threading
+    from multiprocessing.connection import Connection
+
+    from dynmanip_core.start_pool import _serve
+    ours, theirs = socket.socketpair()
+    caller, helper = Connection(ours.detach()), Connection(theirs.detach())
+    thread = threading.Thread(target=_serve, args=(helper,), daemon=True)
+    thread.start()
+    assert caller.recv() == ("ready",)
+    spec, i, kind, z0 = _jobs(library)[0]
+    caller.send(("warm",))
+    caller.send(("start", spec, 7, i, kind, z0))
+    assert caller.poll(60), "no answer to the start after a warm request"
+    tag, job, run = caller.recv()
+    assert (tag, job) == ("done", 7) and run["start"] == i
+    caller.send(("stop",))
+    thread.join(timeout=60)
+    assert not thread.is_alive()
+    caller.close()
+    helper.close()
+
+
+def test_warm_with_kernels_asks_each_new_helper_once(library):
+    from dynmanip_core import start_pool
+    start_pool.warm(2, kernels=True)
+    (h,) = POOL.ensure(1)
+    assert h.warm_requested
+    start_pool.warm(2, kernels=True)  # the same helper: not asked again
+    assert POOL.ensure(1) == [h]
+    serial = plan(library, "throw", cache=False, workers=1)
+    parallel = plan(library, "throw", cache=False, workers=2)
+    assert _records(parallel) == _records(serial)
