@@ -340,10 +340,12 @@ def warm(workers: int, kernels: bool = False):
     compiled kernel once it is up (``planner.warm_up``, about a second, also without
     waiting), so that its first start is its solving alone; without, a helper loads what a
     start needs in that start (the planner node's helpers, started at a request)."""
-    fresh = [h for h in POOL.ensure(check_workers(workers) - 1) if not h.warm_requested]
-    for h in fresh if kernels else ():
-        h.conn.send(("warm",))
-        h.warm_requested = True
+    helpers = POOL.ensure(check_workers(workers) - 1)
+    if kernels:
+        for h in helpers:
+            if not h.warm_requested:
+                h.conn.send(("warm",))
+                h.warm_requested = True
 
 
 def run_jobs(local, jobs, workers: int, progress=None) -> list:
