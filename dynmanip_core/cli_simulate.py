@@ -235,7 +235,7 @@ def _run_plan(args) -> int:
     _print_events(result.events)
     _print_final(result.sim)
     print(result.message)
-    if result.reached and result.failure is not None:
+    if result.reached and not result.ok:
         print("not as planned: the object ends on its goal, but after an event the plan did "
               "not foresee (exit status 1)")
     if args.plot:
