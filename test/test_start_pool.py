@@ -13,20 +13,33 @@ from __future__ import annotations
 
 import os
 import pickle
+import socket
 import subprocess
 import sys
+import threading
 import time
+from multiprocessing.connection import Connection
 
 import pytest
 
 from dynmanip_core.planner import apply_overrides, initial_guesses, make_problems, plan
-from dynmanip_core.start_pool import POOL, StartPoolError, check_workers
+from dynmanip_core.start_pool import POOL, StartPoolError, _serve, check_workers
 
 CLOCK = ("time", "best_time")
 
 
 def _records(p):
     return [{k: v for k, v in r.items() if k not in CLOCK} for r in p.solver["runs"]]
+
+
+def _serving():
+    """A helper's loop (``_serve``) in a thread of this process, on one end of a socket
+    pair: (the caller's end, the helper's end, the thread)."""
+    ours, theirs = socket.socketpair()
+    caller, helper = Connection(ours.detach()), Connection(theirs.detach())
+    thread = threading.Thread(target=_serve, args=(helper,), daemon=True)
+    thread.start()
+    return caller, helper, thread
 
 
 def _ready_helper():
@@ -138,10 +151,6 @@ def test_a_helper_whose_caller_left_before_it_was_ready_ends_quietly():
     # a plan that ends before its helper has imported the planner, in a bring-up that then
     # shuts down, leaves the helper a closed socket to say "ready" into: it returns, where
     # it used to print a BrokenPipeError's traceback on its way out
-    import socket
-    from multiprocessing.connection import Connection
-
-    from dynmanip_core.start_pool import _serve
     ours, theirs = socket.socketpair()
     ours.close()
     conn = Connection(theirs.detach())
@@ -151,38 +160,27 @@ def test_a_helper_whose_caller_left_before_it_was_ready_ends_quietly():
 
 def test_a_helper_whose_caller_left_mid_start_ends_quietly(library):
     # the caller closes its end while the helper solves: the answer has no one to go to,
-    # and the helper returns rather than raise
-    import socket
-    import threading
-    from multiprocessing.connection import Connection
-
-    from dynmanip_core.start_pool import _serve
-    ours, theirs = socket.socketpair()
-    caller, helper = Connection(ours.detach()), Connection(theirs.detach())
-    spec, i, kind, z0 = _jobs(library)[0]
-    done = threading.Event()
-    thread = threading.Thread(target=lambda: (_serve(helper), done.set()), daemon=True)
-    thread.start()
-    assert caller.recv() == ("ready",)
-    caller.send(("start", spec, 0, i, kind, z0))
-    caller.close()
-    thread.join(timeout=60)
-    assert done.is_set()
+    # and the helper returns rather than raise (a raise would end the thread too, but
+    # threading.excepthook would see it)
+    raised = []
+    hook, threading.excepthook = threading.excepthook, raised.append
+    try:
+        caller, helper, thread = _serving()
+        spec, i, kind, z0 = _jobs(library)[0]
+        assert caller.recv() == ("ready",)
+        caller.send(("start", spec, 0, i, kind, z0))
+        caller.close()
+        thread.join(timeout=60)
+    finally:
+        threading.excepthook = hook
+    assert not thread.is_alive() and raised == []
     helper.close()
 
 
 def test_a_warm_request_loads_the_kernels_and_answers_nothing(library):
     # ("warm",) (start_pool.warm(..., kernels=True), as `dynmanip plan` asks) has no answer:
     # the next message is the next start's record, solved as without it
-    import socket
-    import threading
-    from multiprocessing.connection import Connection
-
-    from dynmanip_core.start_pool import _serve
-    ours, theirs = socket.socketpair()
-    caller, helper = Connection(ours.detach()), Connection(theirs.detach())
-    thread = threading.Thread(target=_serve, args=(helper,), daemon=True)
-    thread.start()
+    caller, helper, thread = _serving()
     assert caller.recv() == ("ready",)
     spec, i, kind, z0 = _jobs(library)[0]
     caller.send(("warm",))
