@@ -160,9 +160,12 @@ tasks:
   # the roll began 2.6 ms late in replay, and the cube, ahead of its plan by 17 mrad at the
   # release, needed friction 1.05 x mu in the last 0.7 ms before it (roll-slip at 1.05 x).
   # assumption (planner option, bench/RESULTS.md "Planner robustness"): a restoration may
-  # evaluate 200 times, not 60.  With 60 it often stopped short of the feasible set, and with
+  # evaluate 140 times, not 60.  With 60 it often stopped short of the feasible set, and with
   # the starts' last bits perturbed (1e-9) 8 of 10 runs found a plan, 4 of them within 2 % of
-  # mu 1.0 (1.0010 to 1.043); with 200, 10 of 10, 8 within 2 % (1.013 to 1.031).  A
+  # mu 1.0 (1.0010 to 1.043); with 200, 10 of 10, 8 within 2 % (1.013 to 1.031).  140, not
+  # 200 (bench/RESULTS.md "The rolling throw's restorations capped at 140"): the first
+  # restoration creeps to its cap on every path, and in 110 perturbed runs on three sets of
+  # seeds 105 plan within 2 % (104 with 200) in a fifth fewer evaluations.  A
   # restoration that has stalled (its cost down by less than 1 % in 20 steps) ends early:
   # the same plan, about 0.5 s sooner.  An SLSQP run with a feasible iterate ends once its
   # best objective has not improved in 20 iterations (30 by default): the same plan again,
@@ -204,7 +207,7 @@ tasks:
       dtheta: 0.0
       contact: {surface: top, s: 0.80, edge: 0}
     roll: {to_edge: 1}
-    planner: {roll_exact_onset: true, restore_max_nfev: 200, restore_stall_iterations: 20,
+    planner: {roll_exact_onset: true, restore_max_nfev: 140, restore_stall_iterations: 20,
               stall_iterations: 20, feasible_stall_iterations: 5, stall_violation: 0.3,
               random_starts: 1, guesses: [windback], retry_batches: 3}
     goal:
@@ -343,8 +346,9 @@ tasks:
   # demo_rolling_throw: standing on its short face (edge 1 from s = 0.926 m) the block rolls
   # on its front corner (vertex 2), is released, turns half a revolution clockwise and lands
   # flat on its other short face (edge 3) with vertex 3 where vertex 1 was (psi = -3 pi / 2).
-  # assumption (planner options, as the rolling throw's, bench/RESULTS.md "Planner
-  # robustness"): a restoration may evaluate 200 times, not 60, and ends once it stalls:
+  # assumption (planner options, as the rolling throw's were before its cap of 140,
+  # bench/RESULTS.md "Planner robustness"): a restoration may evaluate 200 times, not 60,
+  # and ends once it stalls:
   # 10 of 10 runs with the starts' last bits perturbed found a plan, 7 of 10 with 60 (and
   # with 4 or 3 rounds per start).  11 knots
   # found a plan from 75 of 80 starts, at mu 0.703, whose vertex 3 grazed the arm 0.2 mm

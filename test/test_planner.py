@@ -42,9 +42,12 @@ LIB = load_library()
 
 
 def rolling_throw_30():
-    """The rolling throw on its former grid of 30 samples per phase (it ships with 25):
-    the starts whose stalls, caps and plateaus the tests below show were found on it."""
-    return apply_overrides(LIB.tasks["rolling_throw"], {"samples": 30})
+    """The rolling throw on its former grid of 30 samples per phase (it ships with 25) and
+    with its former cap of 200 evaluations a restoration (it ships with 140): the starts
+    whose stalls, caps and plateaus the tests below show were found on it."""
+    task = apply_overrides(LIB.tasks["rolling_throw"], {"samples": 30})
+    planner = dict(task.planner, restore_max_nfev=200)
+    return dataclasses.replace(task, planner=tuple(sorted(planner.items())))
 
 
 TASKS = sorted(LIB.tasks)
@@ -364,7 +367,7 @@ def test_demo_roll_has_the_roll_rows():
     # the demo's roll asks for them in its config (`planner:`, beside its 5 rounds per
     # start, its one guess and no random start, its 5 retry batches and its feasible stall
     # window), the paper's rolling throw for the exact onset alone (beside its
-    # restorations' 200 evaluations, its stall windows and rule, its one random start, its
+    # restorations' 140 evaluations, its stall windows and rule, its one random start, its
     # one guess and its 3 retry batches); the other paper tasks for neither
     assert dict(LIB.tasks["demo_roll"].planner) == {**ROLL_ROWS, "restore_rounds": 5,
                                                     "handover_ramp": 3, "roll_substeps": 8,
@@ -375,7 +378,7 @@ def test_demo_roll_has_the_roll_rows():
     names = [b.name for b in build("demo_roll").blocks]
     assert "roll_onset" in names and "roll_min_rate" in names
     assert dict(LIB.tasks["rolling_throw"].planner) == {"roll_exact_onset": True,
-                                                        "restore_max_nfev": 200,
+                                                        "restore_max_nfev": 140,
                                                         "restore_stall_iterations": 20,
                                                         "stall_iterations": 20,
                                                         "feasible_stall_iterations": 5,
