@@ -1,15 +1,17 @@
 """Planner robustness benchmark: do the plans survive a change in the last bits of their starts?
 
     python bench/bench_robustness.py [--tasks NAME ...] [--perturbations N] [--eps E]
-                                     [--processes P] [--config DIR] [--json FILE]
-                                     [--write FILE]
+                                     [--first-seed S] [--processes P] [--config DIR]
+                                     [--json FILE] [--write FILE]
 
 Planning is deterministic, so one machine always finds the same plan.  Another machine (a
 different CPU, BLAS kernel or libm) rounds differently in the last bit, and SQP can amplify
 that into another path.  This benchmark imitates that: it plans each task once as configured
 and ``--perturbations`` more times (default 5) with every start multiplied by
 (1 + eps N(0, 1)) per entry (``--eps``, default 1e-9: far below anything physical; seeded, so
-the benchmark itself is repeatable), and reports per task how many of the runs found a plan,
+the benchmark itself is repeatable; ``--first-seed S`` draws run k's noise from seed
+1000 + S + k, another set of paths than the default 0's, on which no option was chosen), and
+reports per task how many of the runs found a plan,
 their mu (min, median, max), their feasible starts, their times and their evaluations, the
 winning start's too.  The plan as configured is one of those paths: its winning start's
 evaluations beside their median say whether its speed is typical or a lucky draw.  For the
@@ -47,8 +49,9 @@ TASKS = ("snatch", "throw", "roll", "rolling_throw", "demo_throw", "demo_roll",
 
 
 def _run(job):
-    """Plan one task with its starts perturbed by seed k (0: as configured)."""
-    name, k, eps, config = job
+    """Plan one task with its starts perturbed by seed k (0: as configured), its noise
+    drawn from seed 1000 + first_seed + k."""
+    name, k, eps, config, first_seed = job
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
     import numpy as np
@@ -67,7 +70,8 @@ def _run(job):
         out = []
         for kind, z in starts:  # seeded by the run and by the start itself
             key = hashlib.sha1(np.ascontiguousarray(z, dtype=float).tobytes()).digest()
-            rng = np.random.default_rng([1000 + k, int.from_bytes(key[:8], "little")])
+            rng = np.random.default_rng([1000 + first_seed + k,
+                                         int.from_bytes(key[:8], "little")])
             out.append((kind, np.clip(z * (1.0 + eps * rng.standard_normal(z.size)), lo, hi)))
         return out
     planner.initial_guesses = perturbed
@@ -98,11 +102,13 @@ def _winning(base, rs) -> str:
             f"({1e3 * statistics.median(r['best_time'] for r in won):.0f} ms)")
 
 
-def report(runs, tasks, n_pert, eps) -> str:
+def report(runs, tasks, n_pert, eps, first_seed=0) -> str:
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     lines = [f"Measured {now}: each task planned as configured and {n_pert} times with its "
              f"starts scaled by (1 + {eps:g} N(0, 1)) per entry (seeded by the run and "
-             f"by the start itself).", "",
+             f"by the start itself"
+             + (f"; run k from seed 1000 + {first_seed} + k" if first_seed else "")
+             + ").", "",
              "| task | plans found | mu min / median / max | as configured | "
              "objective min / median / max | feasible starts (median) | time median | "
              "evaluations, as configured / median | winning start: evaluations, as "
@@ -138,15 +144,19 @@ def main(argv=None) -> int:
     ap.add_argument("--tasks", nargs="+", default=list(TASKS))
     ap.add_argument("--perturbations", type=int, default=5)
     ap.add_argument("--eps", type=float, default=1e-9)
+    ap.add_argument("--first-seed", type=int, default=0, metavar="S",
+                    help="run k's noise from seed 1000 + S + k (default 0)")
     ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--config", metavar="DIR", default=None,
                     help="config folder (default: the package's)")
     ap.add_argument("--json", metavar="FILE", default=None)
     ap.add_argument("--write", metavar="FILE", default=None)
     args = ap.parse_args(argv)
-    if args.perturbations < 0 or not args.eps > 0 or args.processes < 1:
-        ap.error("--perturbations must be >= 0, --eps > 0 and --processes >= 1")
-    jobs = [(name, k, args.eps, args.config) for name in args.tasks
+    if args.perturbations < 0 or not args.eps > 0 or args.processes < 1 \
+            or args.first_seed < 0:
+        ap.error("--perturbations must be >= 0, --eps > 0, --first-seed >= 0 and "
+                 "--processes >= 1")
+    jobs = [(name, k, args.eps, args.config, args.first_seed) for name in args.tasks
             for k in range(args.perturbations + 1)]
     runs = []
     t0 = time.perf_counter()
@@ -158,7 +168,7 @@ def main(argv=None) -> int:
                 + (f"mu {r['mu']:.4f}" if r["success"] else "no plan")
                 + f", {r['feasible_starts']}/{r['starts']} starts feasible, "
                   f"{r['time']:.2f} s")
-    body = report(runs, args.tasks, args.perturbations, args.eps)
+    body = report(runs, args.tasks, args.perturbations, args.eps, args.first_seed)
     print(body)
     if args.json:
         Path(args.json).write_text(json.dumps(runs, indent=1))
