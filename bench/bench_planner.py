@@ -31,8 +31,11 @@ can be compared (each run's times divided by its own probe).
 BLAS threads: the first task-shaped start of the throw and the roll, each in a fresh process,
 with the BLAS thread pool as inherited and limited to one thread (OPENBLAS_NUM_THREADS=1).
 
-Time spent evaluating the NLP is measured by wrapping ``ManipulationProblem.objective`` and
-``.constraint_values`` for the duration of each plan.  Prints progress lines to stderr and the
+The planner's compiled kernels are loaded (``planner.warm_up``) before the first timed plan,
+and the timed plans run unwrapped, as a user runs them.  Time spent evaluating the NLP is
+measured by wrapping ``ManipulationProblem.objective`` and ``.constraint_values``
+(``EvaluationClock``, two clock reads per call: about 5 % of a rolling throw's start) in one
+more plan per task, whose times are not in the medians, and in the scaling study.  Prints progress lines to stderr and the
 Markdown report to stdout; ``--json FILE`` writes every run's raw figures; ``--write FILE`` also
 replaces the planner section of FILE (between ``<!-- planner:begin -->`` and
 ``<!-- planner:end -->``; appended with a heading if absent), leaving other sections alone.
@@ -55,7 +58,7 @@ import numpy as np
 import scipy
 
 from dynmanip_core.config import load_library
-from dynmanip_core.planner import apply_overrides, plan, plan_task
+from dynmanip_core.planner import apply_overrides, plan, plan_task, warm_up
 from dynmanip_core.problem import ManipulationProblem
 from bench_common import host_probe, write_section  # bench/, beside this script
 
@@ -218,12 +221,28 @@ def _recording_progress(clock, runs, groups=None):
     return progress, reset
 
 
-def measure_item(lib, name: str, n_random) -> dict:
-    """Plan ``name`` once; its figures."""
+class NoClock:
+    """EvaluationClock's interface without its wrappers: a plan timed as a user runs it
+    (the clock's two clock reads per call cost a rolling throw's start about 5 %)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+    @staticmethod
+    def read():
+        return float("nan"), float("nan")
+
+
+def measure_item(lib, name: str, n_random, clocked: bool = False) -> dict:
+    """Plan ``name`` once; its figures.  ``clocked``: with the EvaluationClock, for the time
+    spent evaluating the NLP (otherwise NaN); its overhead then inflates every time."""
     runs = []  # every start, in order; for a sequence the primitives' starts concatenated
     groups = {}  # per primitive (its task's name), its runs
     kw = {} if n_random is None else {"n_random": n_random}
-    with EvaluationClock() as clock:
+    with (EvaluationClock() if clocked else NoClock()) as clock:
         progress, reset = _recording_progress(clock, runs, groups)
         t0, c0 = time.perf_counter(), time.process_time()
         reset()
@@ -261,6 +280,11 @@ def measure_parallel(lib, name: str, n_random, workers: int) -> dict:
     p = plan(lib, name, workers=workers, **kw, **uncached(plan))
     return {"wall": time.perf_counter() - t0, "success": bool(p.success), "mu": p.mu,
             "knots": p.knots, "durations": p.durations}
+
+
+def eval_share(r) -> float:
+    """The share of a clocked plan's CPU time spent evaluating the NLP."""
+    return r["eval_cpu"] / r["cpu"] if r["cpu"] > 0 else float("nan")
 
 
 def every_start(rs) -> float:
@@ -364,7 +388,8 @@ def spread(values) -> str:
     return f" ({fmt_time(min(values))} to {fmt_time(max(values))})"
 
 
-def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str:
+def report(info, args, results, scaling, tasks, blas=None, parallel=None,
+           clocked=None) -> str:
     out = []
     w = out.append
     w(f"Measured {info['date']} on {info['nproc']} cores ({info['cpu']}), Python "
@@ -397,7 +422,10 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
       "start\"); *whole plan* is `plan()` (every start, its dense re-check, the plan "
       "record); *in evaluations* is the share of the whole plan's CPU time spent evaluating "
       "the NLP (every block and its Jacobian at a design vector: one *evaluation*), the rest "
-      "being SLSQP, the restoration's least squares, the re-checks and the plan record.  For "
+      "being SLSQP, the restoration's least squares, the re-checks and the plan record.  "
+      "The timed plans run as a user runs them, after the compiled kernels' first load; the "
+      "share comes from one more plan per task whose NLP evaluations are clocked (two clock "
+      "reads per call, which would add about 5 % to a start).  For "
       "a sequence (`demo`: its primitives glued by carries) one start is the sum of the "
       "primitives' winning starts, and the paper has no figure.")
     w("")
@@ -426,7 +454,8 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None) -> str
                 mu += " (fixed)"
             if not ok:
                 mu += f" ({sum(not r['success'] for r in rs)} of {len(rs)} failed)"
-            share = median([r["eval_cpu"] / r["cpu"] for r in rs if r["cpu"] > 0])
+            share = eval_share(clocked[name]) if clocked and name in clocked else \
+                float("nan")
             w(f"| {name} | {shape} | {fmt_time(median([r['best_time'] for r in rs]))} | "
               f"{fmt_time(median([r['best_cpu'] for r in rs]))} | "
               f"{fmt_time(every_start(rs))} | "
@@ -611,7 +640,11 @@ def main(argv=None) -> int:
         f"{info['scipy']}, code {info['commit']}")
     t_all = time.perf_counter()
     results = {}
+    clocked = {}  # per task, one more plan with the EvaluationClock: the evaluations' share
     probes = []  # the host probe before each task's plans and at the end
+    t_warm = time.perf_counter()
+    warm_up()  # the compiled kernels' first load, not in the first plan's times
+    log(f"loaded the planner's compiled kernels in {time.perf_counter() - t_warm:.2f} s")
     for name in args.tasks:
         probes.append(host_probe())
         log(f"host probe {fmt_time(probes[-1])}")
@@ -623,6 +656,9 @@ def main(argv=None) -> int:
                 f"{r['mu']:.4f}, whole plan {r['wall']:.2f} s, best start "
                 f"{fmt_time(r['best_time'])} ({fmt_num(r['best_iterations'])} iterations), "
                 f"{r['feasible_starts']}/{r['starts']} starts feasible")
+        clocked[name] = measure_item(lib, name, args.starts, clocked=True)
+        log(f"{name}, clocked: {100 * eval_share(clocked[name]):.0f}% of its CPU time in "
+            f"evaluations")
     parallel = {}
     if args.parallel > 1:
         from dynmanip_core import start_pool
@@ -661,11 +697,11 @@ def main(argv=None) -> int:
     log(f"done in {time.perf_counter() - t_all:.0f} s; host probe {fmt_time(probes[-1])}")
     info["load_end"] = load_average()
     info["probes"] = probes
-    body = report(info, args, results, scaling, lib.tasks, blas, parallel)
+    body = report(info, args, results, scaling, lib.tasks, blas, parallel, clocked)
     if args.json:
         Path(args.json).write_text(json.dumps(
             {"machine": info, "argv": argv, "results": results, "scaling": scaling,
-             "blas": blas, "parallel": parallel},
+             "blas": blas, "parallel": parallel, "clocked": clocked},
             indent=1, default=float))
         log(f"wrote the raw figures to {args.json}")
     print(body)
