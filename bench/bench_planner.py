@@ -534,7 +534,8 @@ def report(info, args, results, scaling, tasks, blas=None, parallel=None,
           f"{args.parallel - 1} helper process(es) (`dynmanip_core.start_pool`), each taking "
           f"the next start as it comes free; the helpers were started and had imported the "
           f"planner before the first timed plan (a cold helper takes about a second to "
-          f"import numpy and scipy).  Medians of {args.repeat} plan(s), against the serial "
+          f"import numpy and scipy), and one untimed plan with the workers loaded the "
+          f"helpers' compiled kernels.  Medians of {args.repeat} plan(s), against the serial "
           f"whole plans above.  *Same plan*: the mu, knots and durations equal the serial "
           f"plan's, bit for bit.")
         w("")
@@ -666,6 +667,12 @@ def main(argv=None) -> int:
         for h in start_pool.POOL.ensure(args.parallel - 1):
             while not h.poll_ready():
                 time.sleep(0.05)
+        # one untimed plan first: the helpers load their compiled kernels at their first
+        # start, as the serial plans' process did before its first timed plan
+        t_warm = time.perf_counter()
+        measure_parallel(lib, args.tasks[0], args.starts, args.parallel)
+        log(f"untimed plan of {args.tasks[0]} with {args.parallel} workers (the helpers' "
+            f"kernels): {time.perf_counter() - t_warm:.2f} s")
         for name in args.tasks:
             parallel[name] = []
             for k in range(args.repeat):
