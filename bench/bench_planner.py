@@ -35,10 +35,11 @@ The planner's compiled kernels are loaded (``planner.warm_up``) before the first
 and the timed plans run unwrapped, as a user runs them.  Time spent evaluating the NLP is
 measured by wrapping ``ManipulationProblem.objective`` and ``.constraint_values``
 (``EvaluationClock``, two clock reads per call: about 5 % of a rolling throw's start) in one
-more plan per task, whose times are not in the medians, and in the scaling study.  Prints progress lines to stderr and the
-Markdown report to stdout; ``--json FILE`` writes every run's raw figures; ``--write FILE`` also
-replaces the planner section of FILE (between ``<!-- planner:begin -->`` and
-``<!-- planner:end -->``; appended with a heading if absent), leaving other sections alone.
+more plan per task, whose times are not in the medians, and in the scaling study.  Prints
+progress lines to stderr and the Markdown report to stdout; ``--json FILE`` writes every
+run's raw figures; ``--write FILE`` also replaces the planner section of FILE (between
+``<!-- planner:begin -->`` and ``<!-- planner:end -->``; appended with a heading if absent),
+leaving other sections alone.
 """
 from __future__ import annotations
 

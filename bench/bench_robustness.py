@@ -11,12 +11,11 @@ and ``--perturbations`` more times (default 5) with every start multiplied by
 (1 + eps N(0, 1)) per entry (``--eps``, default 1e-9: far below anything physical; seeded, so
 the benchmark itself is repeatable; ``--first-seed S`` draws run k's noise from seed
 1000 + S + k, another set of paths than the default 0's, on which no option was chosen), and
-reports per task how many of the runs found a plan,
-their mu (min, median, max), their feasible starts, their times and their evaluations, the
-winning start's too.  The plan as configured is one of those paths: its winning start's
-evaluations beside their median say whether its speed is typical or a lucky draw.  For the
-rolling throw it also counts the plans whose mu is within 2 % of the geometric bound 1.0
-(issue 3).
+reports per task how many of the runs found a plan, their mu (min, median, max), their
+feasible starts, their times and their evaluations, the winning start's too.  The plan as
+configured is one of those paths: its winning start's evaluations beside their median say
+whether its speed is typical or a lucky draw.  For the rolling throw it also counts the
+plans whose mu is within 2 % of the geometric bound 1.0 (issue 3).
 
 The starts are perturbed by wrapping ``dynmanip_core.planner.initial_guesses`` (clipped to the
 bounds again afterwards).  Each start's noise is seeded by the run's number and by the start
