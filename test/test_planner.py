@@ -45,9 +45,9 @@ def rolling_throw_30():
     """The rolling throw on its former grid of 30 samples per phase (it ships with 25) and
     with its former cap of 200 evaluations a restoration (it ships with 140): the starts
     whose stalls, caps and plateaus the tests below show were found on it."""
-    task = apply_overrides(LIB.tasks["rolling_throw"], {"samples": 30})
-    planner = dict(task.planner, restore_max_nfev=200)
-    return dataclasses.replace(task, planner=tuple(sorted(planner.items())))
+    task = LIB.tasks["rolling_throw"]
+    return apply_overrides(task, {"samples": 30,
+                                  "planner": dict(task.planner, restore_max_nfev=200)})
 
 
 TASKS = sorted(LIB.tasks)
