@@ -188,9 +188,10 @@ tasks:
   # assumption (planner options, bench/RESULTS.md "Stall rules for the rolling throw's other
   # paths"): an SLSQP run with a feasible iterate ends once its best mu has not improved in 5
   # iterations (feasible_stall_iterations), and the stall rules count a fall of less than 30 %
-  # (stall_violation 0.3, not 1 %) as no progress.  The plan as configured is the same to the
-  # last bit (its winning start converges in 8 iterations) in 31 % fewer evaluations (366, not
-  # 531): its random start, infeasible, stops sooner.  In 30 runs with the starts' last bits
+  # (stall_violation 0.3, not 1 %) as no progress.  The plan as configured (at the cap of 200
+  # then) was the same to the last bit (its winning start converged in 8 iterations) in 31 %
+  # fewer evaluations (366, not 531; 329 since the cap of 140): its random start, infeasible,
+  # stops sooner.  In 30 runs with the starts' last bits
   # perturbed, 30 plan within 2 % of mu 1.0 as before, 19 at the same mu to the last bit, 9
   # within 0.0042 above and 2 below it; their winning starts take 27 % fewer evaluations
   # (median 322, not 444), the runs 32 % fewer in all.

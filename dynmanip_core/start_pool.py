@@ -336,8 +336,8 @@ atexit.register(POOL.close)
 
 def warm(workers: int, kernels: bool = False):
     """Start the helpers ``workers`` (>= 1) will use, without waiting: their imports then
-    overlap with the caller's own set-up.  With ``kernels`` each new helper also loads every
-    compiled kernel once it is up (``planner.warm_up``, about a second, also without
+    overlap with the caller's own set-up.  With ``kernels`` each helper not yet asked also
+    loads every compiled kernel once it is up (``planner.warm_up``, about a second, also without
     waiting), so that its first start is its solving alone; without, a helper loads what a
     start needs in that start (the planner node's helpers, started at a request)."""
     helpers = POOL.ensure(check_workers(workers) - 1)
